@@ -1,0 +1,1 @@
+"""Calibration of the biplanar system from images of bead objects."""

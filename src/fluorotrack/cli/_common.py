@@ -1,0 +1,79 @@
+"""Helpers shared by the commands: JSON output, progress bars, stderr messages."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+#: Human-readable output: always stderr, so that ``--json`` keeps stdout clean.
+console = Console(stderr=True, highlight=False)
+
+
+def _default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if hasattr(obj, "__fspath__"):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Return ``obj`` with numpy arrays and scalars turned into plain Python values."""
+    return json.loads(json.dumps(obj, default=_default))
+
+
+def emit_json(obj: Any) -> None:
+    """Print ``obj`` as one JSON object on stdout."""
+    sys.stdout.write(json.dumps(obj, default=_default) + "\n")
+    sys.stdout.flush()
+
+
+def info(message: str) -> None:
+    """Print a human message on stderr."""
+    console.print(message)
+
+
+@contextmanager
+def progress(description: str, total: int | None, *, unit: str = "frames") -> Iterator[Any]:
+    """Yield a function ``advance(n=1, **fields)`` that moves a rich progress bar on stderr.
+
+    The bar shows the count, the rate in ``unit``/s and the ETA. It is drawn only when
+    stderr is a terminal; otherwise nothing is printed per step.
+    """
+    columns = [
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TaskProgressColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+    ]
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task(description, total=total, rate="")
+
+        def advance(n: int = 1, **fields: Any) -> None:
+            bar.advance(task, n)
+            speed = bar.tasks[0].finished_speed or bar.tasks[0].speed
+            rate = f"{speed:.2f} {unit}/s" if speed else ""
+            bar.update(task, rate=rate, **fields)
+
+        yield advance

@@ -1,0 +1,1 @@
+"""Accuracy against truth: per-axis errors and the paper's tables."""

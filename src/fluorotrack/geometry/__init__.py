@@ -1,0 +1,1 @@
+"""Pure geometry and maths: rigid transforms, Euler angles, cameras, triangulation. No I/O."""

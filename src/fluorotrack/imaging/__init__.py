@@ -1,0 +1,1 @@
+"""Image processing: edges, segment filters, template matching, DRR ray casting."""

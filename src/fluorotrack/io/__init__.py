@@ -1,0 +1,1 @@
+"""File formats: trial.toml, poses.csv, XMALab, MayaCam, Autoscoper, images, meshes."""

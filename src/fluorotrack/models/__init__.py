@@ -1,0 +1,1 @@
+"""Bone models from CT: volume reading, segmentation, meshing, SDFs, anatomical frames."""

@@ -1,0 +1,1 @@
+"""Model-to-image registration of one frame: contours, similarity, penalties, optimisers."""

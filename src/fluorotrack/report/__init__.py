@@ -1,0 +1,1 @@
+"""Kinematics reports: joint angles, plots, overlays, exports, index.html."""

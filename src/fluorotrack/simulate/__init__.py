@@ -1,0 +1,1 @@
+"""Biplanar fluoroscopy simulator: articulated DRR trials with known truth from a CT."""

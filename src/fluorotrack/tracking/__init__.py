@@ -1,0 +1,1 @@
+"""Tracking a whole trial: prediction between frames, the frame loop, resumable output."""
