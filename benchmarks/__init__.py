@@ -1,0 +1,1 @@
+"""fluorotrack benchmarks: ``python -m benchmarks`` (or ``make bench``)."""

@@ -1,0 +1,88 @@
+"""Run every benchmark, print one table, write ``benchmarks/results.json``.
+
+Each ``bench_*.py`` module in this folder exposes ``main(argv) -> dict``; every timing it
+returns comes with a baseline measured in the same run (see each module). ``--smoke``
+passes ``--smoke`` to every benchmark: tiny sizes, used by the test suite to keep the
+benchmarks runnable; its figures mean nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import importlib
+import json
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def _machine() -> dict:
+    import os
+
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+
+
+def _flatten(prefix: str, obj, out: dict) -> None:
+    if isinstance(obj, dict):
+        for key, value in obj.items():
+            _flatten(f"{prefix}.{key}" if prefix else str(key), value, out)
+    elif isinstance(obj, int | float | str | bool) or obj is None:
+        out[prefix] = obj
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmarks named on the command line (default: all)."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    parser.add_argument("names", nargs="*", help="benchmarks to run (e.g. simulate register)")
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes, for the test suite")
+    parser.add_argument("-o", "--output", type=Path, default=None,
+                        help="results file (default benchmarks/results.json; smoke: none)")
+    args = parser.parse_args(argv)
+    available = sorted(p.stem[len("bench_"):] for p in HERE.glob("bench_*.py"))
+    names = args.names or available
+    unknown = [n for n in names if n not in available]
+    if unknown:
+        print(f"python -m benchmarks: error: unknown benchmark(s) {unknown}; "
+              f"available: {available}", file=sys.stderr)
+        return 2
+    results: dict = {
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "machine": _machine(),
+        "smoke": args.smoke,
+        "benchmarks": {},
+    }
+    for name in names:
+        module = importlib.import_module(f"benchmarks.bench_{name}")
+        print(f"== {name} ==", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        sub_argv = ["--smoke"] if args.smoke else []
+        res = module.main(sub_argv)
+        results["benchmarks"][name] = {"wall_s": time.perf_counter() - t0, **(res or {})}
+    results["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    flat: dict = {}
+    _flatten("", results["benchmarks"], flat)
+    width = max((len(k) for k in flat), default=10)
+    print(f"{'figure':<{width}}  value")
+    for key, value in flat.items():
+        shown = f"{value:.4g}" if isinstance(value, float) else str(value)
+        print(f"{key:<{width}}  {shown}")
+    print(f"{'peak_memory_mb':<{width}}  {results['peak_memory_mb']:.1f}")
+    output = args.output or (None if args.smoke else HERE / "results.json")
+    if output is not None:
+        output.write_text(json.dumps(results, indent=2) + "\n")
+        print(f"wrote {output}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
