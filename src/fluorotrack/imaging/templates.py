@@ -1,0 +1,232 @@
+"""Normalised cross-correlation template matching on OpenCV, with sub-pixel peaks.
+
+Templates are small square patches cut out of one frame around a landmark's pixel position
+and searched for in the next frame inside a window around a guess. Sizes are odd
+(``2 r + 1``) so that a template has a centre pixel: the template pixel ``[r, r]`` sits on
+the landmark. Pixel coordinates follow the package convention (``u`` = column, ``v`` = row,
+``(0, 0)`` the centre of the top-left pixel, ``image[v, u]``).
+
+The score is OpenCV's ``TM_CCOEFF_NORMED``, the zero-mean normalised cross-correlation in
+``[-1, 1]``, which ignores affine changes of brightness and contrast. The peak is refined to
+sub-pixel precision by fitting a parabola through the peak and its two neighbours along
+each axis.
+
+References
+----------
+.. [1] Brunelli R. Template matching techniques in computer vision: theory and practice.
+   Wiley, 2009.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+#: Template side of the paper (30 px) at its detector width (2688 px).
+PAPER_TEMPLATE_PX = 30
+PAPER_IMAGE_WIDTH_PX = 2688
+
+#: A template whose grey-level standard deviation is below this fraction of the image's
+#: is treated as flat (no structure to match): its correlation would be noise.
+FLAT_TEMPLATE_RATIO = 1e-3
+
+
+def template_size_for(width: int, *, paper_px: int = PAPER_TEMPLATE_PX, minimum: int = 9) -> int:
+    """Return the odd template side (px) for an image ``width`` px wide.
+
+    The paper's 30 px at 2688 px is scaled with the width, rounded to the nearest odd
+    number and kept at least ``minimum``.
+
+    Parameters
+    ----------
+    width : int
+        Image width, px.
+    paper_px : int, optional
+        Template side at the paper's 2688 px width.
+    minimum : int, optional
+        Smallest side returned (made odd).
+
+    Returns
+    -------
+    int
+        Odd template side, px.
+    """
+    if width <= 0:
+        raise ValueError(f"image width must be positive, got {width}")
+    side = paper_px * width / PAPER_IMAGE_WIDTH_PX
+    side = max(int(minimum), int(round(side)))
+    return side if side % 2 == 1 else side + 1
+
+
+def as_float_image(image: np.ndarray) -> np.ndarray:
+    """Return a 2-D image as contiguous ``float32`` (what :func:`cv2.matchTemplate` takes).
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Grayscale image of any real dtype.
+
+    Returns
+    -------
+    (H, W) float32 array
+    """
+    image = np.asarray(image)
+    if image.ndim != 2:
+        raise ValueError(f"expected a 2-D grayscale image, got shape {image.shape}")
+    return np.ascontiguousarray(image, dtype=np.float32)
+
+
+def extract_template(image: np.ndarray, uv: np.ndarray, size: int) -> np.ndarray | None:
+    """Cut a ``size`` x ``size`` patch centred on the sub-pixel position ``uv``.
+
+    Bilinear interpolation (:func:`cv2.getRectSubPix`) puts the patch's centre pixel exactly
+    on ``uv``.
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Source image.
+    uv : (2,) array_like
+        Patch centre ``(u, v)``, px.
+    size : int
+        Odd patch side, px.
+
+    Returns
+    -------
+    (size, size) float32 array or None
+        The patch, or None when it does not lie wholly inside the image or is flat.
+    """
+    if size % 2 != 1 or size < 3:
+        raise ValueError(f"template size must be odd and >= 3, got {size}")
+    img = as_float_image(image)
+    u, v = float(uv[0]), float(uv[1])
+    r = size // 2
+    h, w = img.shape
+    if not (np.isfinite(u) and np.isfinite(v)):
+        return None
+    if u - r < 0 or v - r < 0 or u + r > w - 1 or v + r > h - 1:
+        return None
+    patch = cv2.getRectSubPix(img, (size, size), (u, v))
+    scale = float(np.std(img)) or 1.0
+    if float(np.std(patch)) < FLAT_TEMPLATE_RATIO * scale:
+        return None
+    return patch
+
+
+@dataclass(frozen=True)
+class Match:
+    """The outcome of one template search.
+
+    Attributes
+    ----------
+    uv : (2,) ndarray
+        Best position of the template centre, sub-pixel, px (NaN when not found).
+    score : float
+        Peak normalised cross-correlation in ``[-1, 1]`` (NaN when not found).
+    """
+
+    uv: np.ndarray
+    score: float
+
+    @property
+    def found(self) -> bool:
+        """True when a peak was found (it may still be below a caller's threshold)."""
+        return bool(np.isfinite(self.score))
+
+
+_NOT_FOUND = Match(uv=np.array([np.nan, np.nan]), score=float("nan"))
+
+
+def _parabola_offset(left: float, centre: float, right: float) -> float:
+    denom = left - 2.0 * centre + right
+    if denom >= 0.0 or not np.isfinite(denom):
+        return 0.0
+    return float(np.clip(0.5 * (left - right) / denom, -0.5, 0.5))
+
+
+def match_template(
+    image: np.ndarray,
+    template: np.ndarray,
+    uv_guess: np.ndarray,
+    radius: int,
+) -> Match:
+    """Find ``template`` in ``image`` within ``radius`` px of ``uv_guess``.
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Image to search.
+    template : (s, s) array
+        Template with odd side ``s`` (e.g. from :func:`extract_template`).
+    uv_guess : (2,) array_like
+        Expected position of the template centre, px.
+    radius : int
+        Half-width of the square search window around the rounded guess, px: positions
+        within ``radius`` along each axis are tried.
+
+    Returns
+    -------
+    Match
+        Sub-pixel centre and peak correlation; not found when the window leaves no room
+        for the template inside the image.
+    """
+    img = as_float_image(image)
+    tpl = as_float_image(template)
+    s = tpl.shape[0]
+    if tpl.shape != (s, s) or s % 2 != 1:
+        raise ValueError(f"template must be square with an odd side, got {tpl.shape}")
+    if radius < 1:
+        raise ValueError(f"search radius must be >= 1 px, got {radius}")
+    r = s // 2
+    h, w = img.shape
+    gu, gv = float(uv_guess[0]), float(uv_guess[1])
+    if not (np.isfinite(gu) and np.isfinite(gv)):
+        return _NOT_FOUND
+    cu, cv = int(round(gu)), int(round(gv))
+    # Range of template-centre positions searched, clipped to the image.
+    u_lo, u_hi = max(cu - radius, r), min(cu + radius, w - 1 - r)
+    v_lo, v_hi = max(cv - radius, r), min(cv + radius, h - 1 - r)
+    if u_lo > u_hi or v_lo > v_hi:
+        return _NOT_FOUND
+    window = img[v_lo - r : v_hi + r + 1, u_lo - r : u_hi + r + 1]
+    ncc = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
+    ncc = np.nan_to_num(ncc, nan=-1.0, posinf=-1.0, neginf=-1.0)
+    iv, iu = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
+    peak = float(ncc[iv, iu])
+    du = dv = 0.0
+    if 0 < iu < ncc.shape[1] - 1:
+        du = _parabola_offset(ncc[iv, iu - 1], peak, ncc[iv, iu + 1])
+    if 0 < iv < ncc.shape[0] - 1:
+        dv = _parabola_offset(ncc[iv - 1, iu], peak, ncc[iv + 1, iu])
+    uv = np.array([u_lo + iu + du, v_lo + iv + dv], dtype=np.float64)
+    return Match(uv=uv, score=min(peak, 1.0))
+
+
+def corner_response(image: np.ndarray, *, block_size: int = 5, sigma: float = 1.0) -> np.ndarray:
+    """Return the Shi-Tomasi corner response (smallest structure-tensor eigenvalue).
+
+    High where the image varies in two directions, i.e. where a template can be located
+    in both ``u`` and ``v`` (the criterion of :func:`cv2.goodFeaturesToTrack`).
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Grayscale image; it is scaled to ``[0, 1]`` first, so the response does not depend
+        on the dtype.
+    block_size : int, optional
+        Neighbourhood of the structure tensor, px.
+    sigma : float, optional
+        Gaussian pre-smoothing, px (0: none).
+
+    Returns
+    -------
+    (H, W) float32 array
+    """
+    img = as_float_image(image)
+    lo, hi = float(img.min()), float(img.max())
+    img = (img - lo) / (hi - lo) if hi > lo else np.zeros_like(img)
+    if sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), sigma)
+    return cv2.cornerMinEigenVal(img, int(block_size), ksize=3)
