@@ -102,7 +102,9 @@ def test_frame_file_errors(tmp_path: Path):
     bad = np.eye(4)
     bad[0, 0] = 2.0
     path.write_text(
-        json.dumps({"format": FRAME_FORMAT, "bone": "a", "method": "x", "tf_model_anat": bad.tolist()})
+        json.dumps(
+            {"format": FRAME_FORMAT, "bone": "a", "method": "x", "tf_model_anat": bad.tolist()}
+        )
     )
     with pytest.raises(InputError, match="not a rigid transform"):
         read_frame_file(path)

@@ -90,9 +90,7 @@ def read_mesh(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
     return vertices, faces
 
 
-def write_mesh(
-    path: str | os.PathLike[str], vertices: np.ndarray, faces: np.ndarray
-) -> Path:
+def write_mesh(path: str | os.PathLike[str], vertices: np.ndarray, faces: np.ndarray) -> Path:
     """Write a triangle mesh; the format follows the suffix (binary STL/PLY, text OBJ).
 
     Parameters

@@ -105,7 +105,7 @@ def _check_columns(extra_columns: Sequence[str]) -> list[str]:
     for name in columns:
         if name in POSES_HEADER:
             raise ValueError(f"poses.csv: extra column {name!r} clashes with the fixed header")
-        if name == "" or any(ch in name for ch in ",\"\n\r"):
+        if name == "" or any(ch in name for ch in ',"\n\r'):
             raise ValueError(f"poses.csv: invalid extra column name {name!r}")
     if len(set(columns)) != len(columns):
         raise ValueError(f"poses.csv: duplicate extra columns in {columns}")
@@ -190,10 +190,7 @@ def _parse_row(path: Path, line_no: int, cells: list[str], extra_columns: list[s
     tf = np.eye(4)
     tf[:3, :] = values.reshape(3, 4)
     rot = tf[:3, :3]
-    if (
-        np.max(np.abs(rot.T @ rot - np.eye(3))) > RIGID_TOLERANCE
-        or np.linalg.det(rot) <= 0
-    ):
+    if np.max(np.abs(rot.T @ rot - np.eye(3))) > RIGID_TOLERANCE or np.linalg.det(rot) <= 0:
         raise InputError(
             f"{path}: line {line_no}: the rotation of {bone}@{frame} is not a proper rotation"
         )
