@@ -82,12 +82,13 @@ def _trial_like(n_frames=6, seed=0):
 
 def test_summary_against_numpy():
     truth, result, status, expected = _trial_like()
-    del result["B"][3]  # missing frame
-    status[(4, "C")] = "failed"
+    del result["B"][3]  # a failed frame: the tracker writes no row for it
+    status[(3, "B")] = "failed"
+    status[(4, "C")] = "failed"  # a failed frame that still has a pose is evaluated
     table = compute_errors(truth, result, {b: TF_MODEL_ANAT for b in truth}, status=status)
     assert len(table.bones) == 17
     assert table.missing == {"A": [], "B": [3], "C": []}
-    assert table.failed == {"A": [], "B": [], "C": [4]}
+    assert table.failed == {"A": [], "B": [3], "C": [4]}
     summary = summarize_errors(table, unarticulated=["C"])
     rows = np.array([v for (b, k), v in expected.items() if not (b == "B" and k == 3)])
     trans = np.abs(rows[:, :3]).ravel()
@@ -98,7 +99,7 @@ def test_summary_against_numpy():
     assert summary["rotation_sd_deg"] == pytest.approx(rot.std(ddof=1), abs=1e-9)
     assert summary["worst_mm"] == pytest.approx(np.linalg.norm(rows[:, :3], axis=1).max())
     assert summary["missing"] == 1
-    assert summary["failed"] == 1
+    assert summary["failed"] == 2
     c_rows = np.array([v for (b, k), v in expected.items() if b == "C"])
     c = summary["bones"]["C"]
     assert c["articulated"] is False

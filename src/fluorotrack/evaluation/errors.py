@@ -104,7 +104,7 @@ class ErrorTable:
     missing : dict of str to list of int
         Per bone, the truth frames with no (finite) result.
     failed : dict of str to list of int
-        Per bone, the frames whose result status marks a failure (they are still evaluated).
+        Per bone, the truth frames the tracker reported as failed (with or without a row).
     """
 
     frames: np.ndarray
@@ -163,8 +163,10 @@ def compute_errors(
     anatomical_frames : mapping of bone name to (4, 4) array
         ``tf_model_anat`` of each truth bone (``BoneModel.tf_model_anat``).
     status : mapping of (frame, bone) to str, optional
-        Status column of the result rows; rows with a failure status are counted in
-        ``failed`` but still evaluated.
+        Status of each (frame, bone) the tracker reported: the ``status`` column of
+        ``poses.csv`` and, for frames without a row, the failures of ``frames.jsonl``.
+        Frames with a failure status (:func:`is_failed_status`) are counted in ``failed``;
+        those that still have a pose are evaluated too.
 
     Returns
     -------
@@ -202,7 +204,7 @@ def compute_errors(
             k for k in keys if k in est_by_frame and np.all(np.isfinite(est_by_frame[k]))
         ]
         missing[bone] = [k for k in keys if k not in set(have)]
-        failed[bone] = [k for k in have if is_failed_status(status.get((k, bone), ""))]
+        failed[bone] = [k for k in keys if is_failed_status(status.get((k, bone), ""))]
         if not have:
             continue
         t_true = np.stack([np.asarray(truth[bone][k], dtype=np.float64) for k in have])
@@ -301,8 +303,8 @@ def summarize_errors(
         (pooled absolute ``theta, phi, psi``), ``<axis>_mean_<unit>`` / ``<axis>_sd_<unit>``
         per axis, ``worst_mm`` / ``worst_deg`` (largest error-vector length / rotation
         angle of any frame) with their ``_frame`` and ``_bone``, ``missing`` (truth frames
-        with no result), ``failed`` (frames with a failure status); ``bones`` maps each
-        bone to the same statistics plus ``articulated`` (bool), ``missing`` and
+        with no result), ``failed`` (truth frames reported failed, usually also missing);
+        ``bones`` maps each bone to the same statistics plus ``articulated`` (bool), ``missing`` and
         ``failed``; ``groups`` holds ``articulated`` and ``unarticulated`` summaries of the
         bones in each group (absent when the group is empty).
 
