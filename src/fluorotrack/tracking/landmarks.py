@@ -1,0 +1,159 @@
+"""Landmarks that the template predictor follows, per bone.
+
+A trial may list landmarks per bone (``[bones.NAME] landmarks``, model points, mm): they are
+used as given. Otherwise :func:`select_landmarks` picks them automatically, once, in the
+first tracked frame, by this rule:
+
+1. Candidates are the bone's mesh vertices (at most ``max_candidates``, evenly
+   sub-sampled), projected into every view through the first frame's registered pose.
+2. In each view, a candidate's *distinctiveness* is the Shi-Tomasi corner response
+   (smallest eigenvalue of the structure tensor over a block of half the template side,
+   :func:`~fluorotrack.imaging.templates.corner_response`) at its projection, divided by the
+   99th percentile of that response inside the bone's projected silhouette; it is then
+   multiplied by ``1 - f``, ``f`` the fraction of the template window covered by *other*
+   bones' silhouettes (a template that sees another bone would follow that bone too).
+   Candidates whose template leaves the image, or whose projection lies inside another
+   bone's silhouette, score 0.
+3. A candidate's score is the smallest of its per-view scores, so a landmark must be
+   distinctive in *both* views (its two templates follow the same model point, which keeps
+   the pair epipolar-consistent by construction).
+4. Landmarks are taken greedily by decreasing score; a candidate whose projection is within
+   one template side of an already chosen landmark in any view is skipped. At most
+   ``n_landmarks`` are taken; candidates scoring below ``min_score`` are never taken.
+
+The result is deterministic for given images and poses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import cv2
+import numpy as np
+
+from fluorotrack.geometry.camera import Camera
+from fluorotrack.geometry.transforms import apply_transform
+from fluorotrack.imaging.templates import corner_response
+from fluorotrack.models.bone import BoneModel
+
+
+def silhouette_mask(bone: BoneModel, tf_world_bone: np.ndarray, camera: Camera) -> np.ndarray:
+    """Return the bone's projected silhouette in ``camera`` as a boolean image.
+
+    Parameters
+    ----------
+    bone : BoneModel
+        The bone.
+    tf_world_bone : (4, 4) array_like
+        Its pose.
+    camera : Camera
+        The view.
+
+    Returns
+    -------
+    (height, width) bool ndarray
+        True on pixels covered by the projection of any of the mesh's triangles.
+    """
+    uv = camera.project(apply_transform(np.asarray(tf_world_bone, float), bone.vertices))
+    mask = np.zeros((camera.height, camera.width), dtype=np.uint8)
+    shift = 4  # sub-pixel bits of cv2.fillPoly
+    pts = np.round(uv * (1 << shift)).astype(np.int64)
+    lim = np.iinfo(np.int32).max // 2
+    pts = np.clip(pts, -lim, lim).astype(np.int32)
+    # One call per triangle: a single cv2.fillPoly over all of them would apply an
+    # even-odd rule where front and back faces overlap.
+    for tri in pts[bone.faces]:
+        cv2.fillConvexPoly(mask, tri, 1, lineType=cv2.LINE_8, shift=shift)
+    return mask.astype(bool)
+
+
+def select_landmarks(
+    bone: BoneModel,
+    tf_world_bone: np.ndarray,
+    cameras: Mapping[str, Camera],
+    images: Mapping[str, np.ndarray],
+    template_px: Mapping[str, int],
+    *,
+    others: Mapping[str, tuple[BoneModel, np.ndarray]] | None = None,
+    n_landmarks: int = 8,
+    max_candidates: int = 4000,
+    min_score: float = 0.05,
+) -> np.ndarray:
+    """Pick landmarks on a bone whose projections are distinctive in every view.
+
+    The rule is in the module docstring.
+
+    Parameters
+    ----------
+    bone : BoneModel
+        The bone.
+    tf_world_bone : (4, 4) array_like
+        Its registered pose in the frame of ``images``.
+    cameras : mapping of str to Camera
+        The views.
+    images : mapping of str to (H, W) array
+        The frame's image per camera (the same pixel frame as the camera).
+    template_px : mapping of str to int
+        Template side per camera, px.
+    others : mapping of str to (BoneModel, (4, 4) array), optional
+        The other bones of the trial and their poses (their silhouettes lower the score).
+    n_landmarks : int, optional
+        Most landmarks returned.
+    max_candidates : int, optional
+        Most mesh vertices considered.
+    min_score : float, optional
+        Smallest score accepted.
+
+    Returns
+    -------
+    (K, 3) ndarray
+        Landmarks in model coordinates, mm, best first (``K <= n_landmarks``; may be fewer
+        than three when the bone shows too little structure).
+    """
+    tf = np.asarray(tf_world_bone, dtype=np.float64)
+    step = max(1, int(np.ceil(bone.vertices.shape[0] / max_candidates)))
+    candidates = bone.vertices[::step]
+    points = apply_transform(tf, candidates)
+    score = np.full(candidates.shape[0], np.inf)
+    uv_views: list[np.ndarray] = []
+    for name, cam in cameras.items():
+        size = int(template_px[name])
+        r = size // 2
+        uv = cam.project(points)
+        uv_views.append(uv)
+        response = corner_response(images[name], block_size=max(3, size // 2), sigma=1.0)
+        own = silhouette_mask(bone, tf, cam)
+        inside = response[own]
+        norm = float(np.percentile(inside, 99.0)) if inside.size else 0.0
+        if norm <= 0:
+            return np.zeros((0, 3))
+        other = np.zeros(own.shape, dtype=np.float32)
+        for other_bone, other_tf in (others or {}).values():
+            other = np.maximum(other, silhouette_mask(other_bone, other_tf, cam).astype(np.float32))
+        covered = cv2.boxFilter(other, -1, (size, size), normalize=True,
+                                borderType=cv2.BORDER_CONSTANT)
+        iu = np.round(uv[:, 0]).astype(np.int64)
+        iv = np.round(uv[:, 1]).astype(np.int64)
+        h, w = own.shape
+        ok = (iu - r >= 0) & (iv - r >= 0) & (iu + r <= w - 1) & (iv + r <= h - 1)
+        view_score = np.zeros(candidates.shape[0])
+        ok[ok] &= other[iv[ok], iu[ok]] == 0
+        view_score[ok] = (
+            np.minimum(response[iv[ok], iu[ok]] / norm, 1.0) * (1.0 - covered[iv[ok], iu[ok]])
+        )
+        score = np.minimum(score, view_score)
+    order = np.argsort(-score, kind="stable")
+    chosen: list[int] = []
+    for idx in order:
+        if score[idx] < min_score or len(chosen) >= n_landmarks:
+            break
+        too_close = False
+        for uv, name in zip(uv_views, cameras, strict=True):
+            if chosen:
+                d = np.linalg.norm(uv[chosen] - uv[idx], axis=1)
+                if np.any(d < template_px[name]):
+                    too_close = True
+                    break
+        if not too_close:
+            chosen.append(int(idx))
+    return candidates[chosen].copy()

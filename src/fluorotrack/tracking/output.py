@@ -1,0 +1,244 @@
+"""Durable, resumable output of a tracking run: ``poses.csv``, ``frames.jsonl``, ``track.json``.
+
+Layout of the output folder ``OUT``:
+
+``track.json``
+    The run's settings (trial, frame order, predictor, options), written once at the start.
+    A resumed run must have the same settings.
+``poses.csv``
+    One row per frame and tracked bone (:mod:`fluorotrack.io.poses`), extra columns
+    ``score``, ``status``, ``predictor``. A bone whose status is ``failed`` has no row.
+``frames.jsonl``
+    One JSON object per finished frame, in tracking order: scores, statuses and reasons,
+    predictors, registration diagnostics, and the landmarks chosen in that frame if any.
+
+Each frame is written as its rows of ``poses.csv`` first, then its line of
+``frames.jsonl``, each flushed and fsynced at once. The ``frames.jsonl`` line is the
+commit mark: a frame is *complete* when its line is whole (ends with a newline) and
+``poses.csv`` holds a row for every bone that line says is not ``failed``. On resume,
+everything after the last complete frame (a cut-off line, rows of an unfinished frame) is
+cut away before tracking continues.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fluorotrack.errors import InputError
+from fluorotrack.io.poses import (
+    PoseCsvAppender,
+    PoseRow,
+    read_complete_frames,
+    write_poses_csv,
+)
+
+#: Format tag of ``track.json``.
+TRACK_FORMAT = "fluorotrack-track/1"
+
+#: Extra columns of the poses.csv that tracking writes.
+EXTRA_COLUMNS = ("score", "status", "predictor")
+
+POSES_NAME = "poses.csv"
+FRAMES_NAME = "frames.jsonl"
+SETTINGS_NAME = "track.json"
+
+
+def _fsync_write(path: Path, text: str, mode: str) -> None:
+    with open(path, mode, encoding="utf-8", newline="") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    _fsync_write(tmp, text, "w")
+    os.replace(tmp, path)
+
+
+def read_frame_records(path: Path) -> list[dict[str, Any]]:
+    """Read the whole lines of a ``frames.jsonl``; a cut-off last line is ignored.
+
+    Parameters
+    ----------
+    path : Path
+        The file (missing: no records).
+
+    Returns
+    -------
+    list of dict
+        One record per complete line.
+
+    Raises
+    ------
+    InputError
+        A complete line that is not a JSON object with a ``frame``.
+    """
+    if not path.exists():
+        return []
+    text = path.read_bytes().decode("utf-8", errors="replace")
+    lines = text.split("\n")[:-1]  # the part after the last newline is cut off
+    records = []
+    for no, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            raise InputError(f"{path}: line {no} is not JSON") from None
+        if not isinstance(rec, dict) or "frame" not in rec:
+            raise InputError(f"{path}: line {no} is not a frame record")
+        records.append(rec)
+    return records
+
+
+@dataclass
+class ResumeState:
+    """What an output folder already holds: its complete frames.
+
+    Attributes
+    ----------
+    records : list of dict
+        ``frames.jsonl`` records of the complete frames, in tracking order.
+    rows : list of PoseRow
+        Their ``poses.csv`` rows.
+    """
+
+    records: list[dict[str, Any]]
+    rows: list[PoseRow]
+
+    def poses(self) -> dict[tuple[int, str], np.ndarray]:
+        """Return ``{(frame, bone): tf_world_bone}`` of the complete frames."""
+        return {(r.frame, r.bone): r.tf_world_bone for r in self.rows}
+
+
+class TrackOutput:
+    """The output folder of a tracking run, opened for appending frames.
+
+    Parameters
+    ----------
+    folder : path-like
+        Output folder (created).
+    settings : dict
+        The run's settings (JSON-serialisable), stored in ``track.json``.
+    resume : bool
+        Continue a run in ``folder``: its settings must equal ``settings``; incomplete
+        frames are cut away. Without it, a folder that already holds a run is an error
+        unless ``overwrite``.
+    overwrite : bool
+        Start afresh even if ``folder`` holds a run.
+
+    Attributes
+    ----------
+    state : ResumeState
+        The complete frames already there (empty for a new run).
+    """
+
+    def __init__(
+        self,
+        folder: str | os.PathLike[str],
+        settings: dict[str, Any],
+        *,
+        resume: bool = False,
+        overwrite: bool = False,
+    ) -> None:
+        self.folder = Path(folder)
+        self.poses_path = self.folder / POSES_NAME
+        self.frames_path = self.folder / FRAMES_NAME
+        self.settings_path = self.folder / SETTINGS_NAME
+        settings = {"format": TRACK_FORMAT, **json.loads(json.dumps(settings))}
+        if self.folder.exists() and not self.folder.is_dir():
+            raise InputError(f"{self.folder}: not a folder")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        existing = [p for p in (self.poses_path, self.frames_path) if p.exists()]
+        if resume and self.settings_path.exists():
+            self._check_settings(settings)
+            self.state = self._cut_to_complete()
+        else:
+            if existing and not (resume or overwrite):
+                raise InputError(
+                    f"{existing[0]}: already holds a tracking run; use --resume to continue "
+                    "it, --overwrite to replace it, or another output folder"
+                )
+            for p in existing:
+                p.unlink()
+            _atomic_write(self.settings_path, json.dumps(settings, indent=2) + "\n")
+            self.state = ResumeState([], [])
+        self._poses = PoseCsvAppender(self.poses_path, EXTRA_COLUMNS)
+        self._frames = open(self.frames_path, "a", encoding="utf-8", newline="")
+
+    def _check_settings(self, settings: dict[str, Any]) -> None:
+        try:
+            saved = json.loads(self.settings_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"{self.settings_path}: unreadable ({exc})") from None
+        if saved != settings:
+            keys = sorted(k for k in set(saved) | set(settings) if saved.get(k) != settings.get(k))
+            raise InputError(
+                f"{self.settings_path}: the run there has other settings ({', '.join(keys)}); "
+                "resume with the same trial and options, or use another output folder"
+            )
+
+    def _cut_to_complete(self) -> ResumeState:
+        records = read_frame_records(self.frames_path)
+        rows = read_complete_frames(self.poses_path)
+        by_frame: dict[int, list[PoseRow]] = {}
+        for row in rows:
+            by_frame.setdefault(row.frame, []).append(row)
+        kept: list[dict[str, Any]] = []
+        for rec in records:
+            frame = int(rec["frame"])
+            solved = {b for b, s in rec["status"].items() if s != "failed"}
+            have = {r.bone for r in by_frame.get(frame, [])}
+            if not solved <= have:
+                break
+            kept.append(rec)
+        kept_rows = []
+        for rec in kept:
+            frame = int(rec["frame"])
+            solved = {b for b, s in rec["status"].items() if s != "failed"}
+            kept_rows += [r for r in by_frame.get(frame, []) if r.bone in solved]
+        tmp = self.poses_path.with_name(self.poses_path.name + ".tmp")
+        write_poses_csv(tmp, kept_rows, EXTRA_COLUMNS)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.poses_path)
+        _atomic_write(
+            self.frames_path, "".join(json.dumps(rec) + "\n" for rec in kept)
+        )
+        return ResumeState(kept, kept_rows)
+
+    def append(self, rows: Sequence[PoseRow], record: dict[str, Any]) -> None:
+        """Write one finished frame: its pose rows, then its ``frames.jsonl`` line.
+
+        Parameters
+        ----------
+        rows : sequence of PoseRow
+            The frame's rows (bones not failed), with the extra columns filled.
+        record : dict
+            The frame's record (JSON-serialisable, with ``frame`` and ``status``).
+        """
+        self._poses.append(rows)
+        self._frames.write(json.dumps(record) + "\n")
+        self._frames.flush()
+        os.fsync(self._frames.fileno())
+
+    def close(self) -> None:
+        """Close both files."""
+        self._poses.close()
+        if not self._frames.closed:
+            self._frames.close()
+
+    def __enter__(self) -> TrackOutput:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+

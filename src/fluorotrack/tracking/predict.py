@@ -1,0 +1,262 @@
+"""Predicting each bone's pose in the next frame, before registration refines it.
+
+Two predictors, as in the paper (Ito et al. 2015, "Automatic model-registration method"):
+
+- **template** (:func:`predict_by_templates`): small templates around each landmark are cut
+  out of the last good frame's images at the landmarks' projections through that frame's
+  registered pose, searched for by normalised cross-correlation in the new frame's images
+  (both views), the matches triangulated, and a rigid fit from the last frame's 3D landmarks
+  to the new ones gives the bone's motion.
+- **constant velocity** (:func:`constant_velocity`): the last two good poses extrapolated,
+  rotation about the bone's centroid and translation of the centroid both scaled by the
+  frame gap. It is the fall-back when templates give too few matches, and the guess that
+  centres the template search windows.
+
+Everything is deterministic: the same images and poses give the same prediction, which
+makes a resumed tracking run identical to an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fluorotrack.errors import InputError
+from fluorotrack.geometry.camera import Camera
+from fluorotrack.geometry.rigid_fit import fit_rigid
+from fluorotrack.geometry.transforms import (
+    apply_transform,
+    invert_transform,
+    params_to_transform,
+    transform_to_params,
+)
+from fluorotrack.geometry.triangulation import reprojection_rms, triangulate
+from fluorotrack.imaging.templates import extract_template, match_template, template_size_for
+
+
+def constant_velocity(
+    tf_before: np.ndarray,
+    frame_before: int,
+    tf_last: np.ndarray,
+    frame_last: int,
+    frame: int,
+    centre_model: np.ndarray,
+) -> np.ndarray:
+    """Extrapolate two poses of a bone to ``frame`` at constant velocity.
+
+    The motion from ``tf_before`` to ``tf_last`` is split into a rotation about the bone's
+    centroid and a translation of the centroid; both are scaled by
+    ``(frame - frame_last) / (frame_last - frame_before)`` and applied to ``tf_last``. Frames
+    may run backwards (reverse tracking): only the ratio of the gaps matters.
+
+    Parameters
+    ----------
+    tf_before, tf_last : (4, 4) array_like
+        ``tf_world_bone`` in two earlier frames.
+    frame_before, frame_last : int
+        Their frame indices (different).
+    frame : int
+        Frame to predict.
+    centre_model : (3,) array_like
+        The bone's centroid in model coordinates, mm.
+
+    Returns
+    -------
+    (4, 4) ndarray
+        Predicted ``tf_world_bone``.
+    """
+    if frame_last == frame_before:
+        raise ValueError("constant_velocity: the two frames must differ")
+    ratio = (frame - frame_last) / (frame_last - frame_before)
+    tf_before = np.asarray(tf_before, dtype=np.float64)
+    tf_last = np.asarray(tf_last, dtype=np.float64)
+    centre_before = apply_transform(tf_before, np.asarray(centre_model, dtype=np.float64))
+    centre_last = apply_transform(tf_last, np.asarray(centre_model, dtype=np.float64))
+    step = tf_last @ invert_transform(tf_before)
+    params = transform_to_params(step, centre_before)
+    return params_to_transform(ratio * params, centre_last) @ tf_last
+
+
+@dataclass(frozen=True)
+class TemplateOptions:
+    """Settings of the template predictor (``[tracking]`` keys of the same names).
+
+    Attributes
+    ----------
+    template_px : int or None
+        Template side, px (odd); None: the paper's 30 px at 2688 px scaled with each image's
+        width (:func:`~fluorotrack.imaging.templates.template_size_for`).
+    search_px : int or None
+        Half-width of the search window around the guess, px; None: twice the template side.
+    min_correlation : float
+        Matches whose peak correlation is below this are ignored.
+    max_reprojection_px : float
+        A landmark whose two matches do not triangulate consistently (RMS reprojection error
+        above this, px: an epipolar mismatch) is ignored.
+    max_residual_mm : float
+        Landmarks farther than this from the rigid fit are dropped and the fit repeated.
+    min_landmarks : int
+        Fewest matched, consistent landmarks accepted (at least 3, not collinear).
+    """
+
+    template_px: int | None = None
+    search_px: int | None = None
+    min_correlation: float = 0.6
+    max_reprojection_px: float = 3.0
+    max_residual_mm: float = 2.0
+    min_landmarks: int = 3
+
+    def __post_init__(self) -> None:
+        if self.template_px is not None and (self.template_px < 3 or self.template_px % 2 != 1):
+            raise ValueError(f"template_px must be an odd number >= 3, got {self.template_px}")
+        if self.search_px is not None and self.search_px < 1:
+            raise ValueError(f"search_px must be >= 1, got {self.search_px}")
+        if not -1.0 <= self.min_correlation <= 1.0:
+            raise ValueError(f"min_correlation must be in [-1, 1], got {self.min_correlation}")
+        if self.min_landmarks < 3:
+            raise ValueError(f"min_landmarks must be >= 3, got {self.min_landmarks}")
+
+    def template_size(self, camera: Camera) -> int:
+        """Return the template side used in ``camera``'s images, px."""
+        return self.template_px if self.template_px is not None else template_size_for(
+            camera.width
+        )
+
+    def search_radius(self, camera: Camera) -> int:
+        """Return the search half-width used in ``camera``'s images, px."""
+        return self.search_px if self.search_px is not None else 2 * self.template_size(camera)
+
+
+@dataclass
+class TemplatePrediction:
+    """The outcome of :func:`predict_by_templates` for one bone.
+
+    Attributes
+    ----------
+    tf_world_bone : (4, 4) ndarray or None
+        Predicted pose; None when too few landmarks matched (see ``reason``).
+    n_landmarks : int
+        Landmarks tried.
+    n_matched : int
+        Landmarks matched in every view above the correlation threshold and consistent.
+    rms_mm : float
+        RMS residual of the rigid fit over the landmarks kept (NaN without a fit).
+    reason : str
+        Empty on success, else why no prediction was made.
+    uv : dict of str to (N, 2) ndarray
+        Matched positions per camera (NaN where not matched), px.
+    correlation : dict of str to (N,) ndarray
+        Peak correlation per landmark and camera (NaN where not searched).
+    """
+
+    tf_world_bone: np.ndarray | None
+    n_landmarks: int
+    n_matched: int
+    rms_mm: float
+    reason: str = ""
+    uv: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    correlation: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+
+def predict_by_templates(
+    cameras: Mapping[str, Camera],
+    landmarks_model: np.ndarray,
+    tf_last: np.ndarray,
+    images_last: Mapping[str, np.ndarray],
+    images_next: Mapping[str, np.ndarray],
+    *,
+    tf_guess: np.ndarray | None = None,
+    options: TemplateOptions | None = None,
+) -> TemplatePrediction:
+    """Predict a bone's pose in a new frame by template matching of its landmarks.
+
+    Parameters
+    ----------
+    cameras : mapping of str to Camera
+        The views (at least two), by name.
+    landmarks_model : (N, 3) array_like
+        Landmarks in bone-model coordinates, mm.
+    tf_last : (4, 4) array_like
+        The bone's registered pose in the frame of ``images_last``.
+    images_last, images_next : mapping of str to (H, W) array
+        Per camera, the image where the templates are cut and the one searched.
+    tf_guess : (4, 4) array_like, optional
+        Expected pose in the new frame (e.g. :func:`constant_velocity`); the search windows
+        are centred on the landmarks' projections through it. Default ``tf_last``.
+    options : TemplateOptions, optional
+        Thresholds and sizes.
+
+    Returns
+    -------
+    TemplatePrediction
+        The predicted pose, or None with the reason.
+    """
+    options = options or TemplateOptions()
+    landmarks = np.asarray(landmarks_model, dtype=np.float64).reshape(-1, 3)
+    tf_last = np.asarray(tf_last, dtype=np.float64)
+    tf_guess = tf_last if tf_guess is None else np.asarray(tf_guess, dtype=np.float64)
+    names = list(cameras)
+    n = landmarks.shape[0]
+    if len(names) < 2:
+        raise InputError("template prediction: needs at least two cameras")
+    p_last = apply_transform(tf_last, landmarks)
+    p_guess = apply_transform(tf_guess, landmarks)
+    uv_new = np.full((len(names), n, 2), np.nan)
+    corr: dict[str, np.ndarray] = {}
+    for c, name in enumerate(names):
+        cam = cameras[name]
+        size = options.template_size(cam)
+        radius = options.search_radius(cam)
+        uv_last = cam.project(p_last)
+        uv_guess = cam.project(p_guess)
+        corr[name] = np.full(n, np.nan)
+        for i in range(n):
+            tpl = extract_template(images_last[name], uv_last[i], size)
+            if tpl is None:
+                continue
+            match = match_template(images_next[name], tpl, uv_guess[i], radius)
+            corr[name][i] = match.score
+            if match.found and match.score >= options.min_correlation:
+                uv_new[c, i] = match.uv
+    result_uv = {name: uv_new[c] for c, name in enumerate(names)}
+
+    def failed(reason: str, n_matched: int) -> TemplatePrediction:
+        return TemplatePrediction(None, n, n_matched, float("nan"), reason, result_uv, corr)
+
+    seen = np.all(np.isfinite(uv_new), axis=(0, 2))
+    if int(seen.sum()) < options.min_landmarks:
+        return failed(f"{int(seen.sum())} of {n} landmarks matched in every view", int(seen.sum()))
+    projections = [cameras[name].P for name in names]
+    points = np.full((n, 3), np.nan)
+    points[seen] = triangulate(projections, uv_new[:, seen], refine=True)
+    rms_px = np.full(n, np.inf)
+    rms_px[seen] = reprojection_rms(projections, points[seen], uv_new[:, seen])
+    keep = seen & np.all(np.isfinite(points), axis=1) & (rms_px <= options.max_reprojection_px)
+    fit = None
+    for _ in range(3):
+        if int(keep.sum()) < options.min_landmarks:
+            return failed(
+                f"{int(keep.sum())} of {n} landmarks matched consistently", int(keep.sum())
+            )
+        try:
+            fit = fit_rigid(p_last[keep], points[keep])
+        except InputError as exc:
+            return failed(f"rigid fit: {exc}", int(keep.sum()))
+        residuals = np.full(n, np.inf)
+        residuals[keep] = np.linalg.norm(
+            apply_transform(fit.tf_dst_src, p_last[keep]) - points[keep], axis=1
+        )
+        limit = max(options.max_residual_mm, 3.0 * float(np.median(residuals[keep])))
+        limit = min(limit, 3.0 * options.max_residual_mm)
+        outliers = keep & (residuals > limit)
+        if not outliers.any():
+            break
+        keep &= ~outliers
+    else:
+        return failed("landmarks disagree on the motion (outliers after 3 fits)", int(keep.sum()))
+    assert fit is not None
+    tf_pred = fit.tf_dst_src @ tf_last
+    tf_pred[3] = [0.0, 0.0, 0.0, 1.0]
+    return TemplatePrediction(tf_pred, n, int(keep.sum()), float(fit.rms), "", result_uv, corr)
