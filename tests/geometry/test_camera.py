@@ -92,13 +92,13 @@ def test_dlt_sign_when_origin_behind_source(rng, make_camera):
     P, K, R, t, C = make_camera(rng)
     # world origin 3000 mm behind the source: the DLT form flips the sign of w
     shift = C + 3000.0 * (C / np.linalg.norm(C))
-    P_shift = P @ np.array([[1, 0, 0, shift[0]], [0, 1, 0, shift[1]], [0, 0, 1, shift[2]],
-                            [0, 0, 0, 1.0]])
+    P_shift = P @ np.array(
+        [[1, 0, 0, shift[0]], [0, 1, 0, shift[1]], [0, 0, 1, shift[2]], [0, 0, 0, 1.0]]
+    )
     pts = rng.uniform(-60, 60, size=(10, 3)) - shift  # the same imaged points, new frame
     P_dlt = projection_from_dlt(dlt_from_projection(P_shift))
     assert np.all(homogeneous_w(P_dlt, pts) < 0)
-    np.testing.assert_allclose(project_points(P_dlt, pts), project_points(P_shift, pts),
-                               rtol=1e-10)
+    np.testing.assert_allclose(project_points(P_dlt, pts), project_points(P_shift, pts), rtol=1e-10)
     # normalize_projection restores the sign rule from imaged points
     Pn = normalize_projection(P_dlt, pts)
     assert np.all(homogeneous_w(Pn, pts) > 0)

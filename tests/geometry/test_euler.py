@@ -48,11 +48,13 @@ def test_paper_naming():
     phi, theta, psi = 12.0, -7.0, 3.0
     R = axis_rotation("y", phi) @ axis_rotation("x", theta) @ axis_rotation("z", psi)
     np.testing.assert_allclose(euler_from_matrix(R), [phi, theta, psi], atol=1e-12)
-    np.testing.assert_allclose(euler_from_matrix(R, degrees=False),
-                               np.radians([phi, theta, psi]), atol=1e-14)
+    np.testing.assert_allclose(
+        euler_from_matrix(R, degrees=False), np.radians([phi, theta, psi]), atol=1e-14
+    )
     # a 4x4 transform's rotation block is used
-    np.testing.assert_allclose(euler_from_matrix(make_transform(R, [1, 2, 3])),
-                               [phi, theta, psi], atol=1e-12)
+    np.testing.assert_allclose(
+        euler_from_matrix(make_transform(R, [1, 2, 3])), [phi, theta, psi], atol=1e-12
+    )
 
 
 @st.composite
@@ -103,5 +105,6 @@ def test_unknown_sequence_and_shape():
     with pytest.raises(InputError, match="expected shape"):
         euler_from_matrix(np.eye(2))
     # upper case is the same intrinsic sequence
-    np.testing.assert_allclose(matrix_from_euler([10, 20, 30], "YXZ"),
-                               matrix_from_euler([10, 20, 30], "yxz"))
+    np.testing.assert_allclose(
+        matrix_from_euler([10, 20, 30], "YXZ"), matrix_from_euler([10, 20, 30], "yxz")
+    )

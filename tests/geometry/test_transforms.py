@@ -27,8 +27,9 @@ rotvecs = (
 
 
 def random_tfs(rng, n):
-    return make_transform(Rotation.random(n, random_state=rng).as_matrix(),
-                          rng.normal(scale=100.0, size=(n, 3)))
+    return make_transform(
+        Rotation.random(n, random_state=rng).as_matrix(), rng.normal(scale=100.0, size=(n, 3))
+    )
 
 
 def test_make_transform_batch_and_broadcast(rng):
