@@ -313,7 +313,12 @@ def _jacobian_normalised(p11: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.nd
 def _refine_normalised(Pn: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:
     """LM refinement of a projection in normalised coordinates, gauge ``Pn[2, 3] = 1``."""
     if abs(Pn[2, 3]) < 1e-9 * np.linalg.norm(Pn):
-        return Pn  # the centroid of the points lies on the principal plane: not a camera
+        # w of the points' centroid is zero: the points straddle the source's principal
+        # plane, which imaged points cannot do.
+        raise CalibrationError(
+            "camera calibration: the points lie on both sides of the X-ray source "
+            "(their centroid is on the source plane); check the correspondences"
+        )
     p0 = (Pn / Pn[2, 3]).ravel()[:11]
     sol = least_squares(
         _residual_normalised,
