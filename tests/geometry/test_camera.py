@@ -206,3 +206,28 @@ def test_camera_object(rng, make_camera, make_points):
         Camera("cam2", P[:2], 1024, 1024)
     with pytest.raises(InputError, match="singular"):
         Camera("cam2", np.zeros((3, 4)), 1024, 1024)
+
+
+def test_negative_scale_inputs_follow_the_sign_rule(rng, make_camera, make_points):
+    P, *_ = make_camera(rng)
+    pts = make_points(rng, 30)
+    uv = project_points(P, pts) + rng.normal(scale=0.2, size=(30, 2))
+    refined = refine_projection(-3.0 * P, pts, uv)
+    assert np.all(homogeneous_w(refined, pts) > 0)
+    assert np.linalg.norm(refined[2, :3]) == pytest.approx(1.0)
+    # a Camera with -P projects the same pixels but its rays point the other way
+    cam, flipped = Camera("a", P, 1024, 1024), Camera("b", -P, 1024, 1024)
+    np.testing.assert_allclose(flipped.project(pts), cam.project(pts), rtol=1e-12)
+    np.testing.assert_allclose(flipped.source_position, cam.source_position, rtol=1e-12)
+    np.testing.assert_allclose(flipped.ray_directions(uv), -cam.ray_directions(uv), atol=1e-12)
+    for a, b in zip(flipped.krt(), cam.krt(), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+
+
+def test_points_straddling_the_source_are_rejected(rng, make_camera, make_points):
+    P, K, R, t, C = make_camera(rng)
+    pts = make_points(rng, 10)
+    mirrored = 2 * C - pts  # the point reflection through the source projects identically
+    both = np.vstack([pts, mirrored])
+    with pytest.raises(CalibrationError, match="both sides"):
+        estimate_projection(both, project_points(P, both))

@@ -108,3 +108,23 @@ def test_unknown_sequence_and_shape():
     np.testing.assert_allclose(
         matrix_from_euler([10, 20, 30], "YXZ"), matrix_from_euler([10, 20, 30], "yxz")
     )
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    seq=st.sampled_from(SEQUENCES),
+    a=st.floats(-180.0, 180.0),
+    b=st.floats(-1.0, 1.0),
+    c=st.floats(-180.0, 180.0),
+    near=st.sampled_from([0.0, 1e-9, 1e-6, 1e-3]),
+)
+def test_near_gimbal_lock_reproduces_the_rotation(seq, a, b, c, near):
+    """Close to the singular middle angle the outer angles are ill-defined, the matrix is not."""
+    lock = 0.0 if seq[0] == seq[2] else 90.0
+    middle = lock + np.sign(b) * near if seq[0] != seq[2] else near
+    R = matrix_from_euler([a, middle, c], seq)
+    back = euler_from_matrix(R, seq)
+    # within scipy's lock threshold (~1e-7 rad) the third angle is zeroed (documented)
+    np.testing.assert_allclose(matrix_from_euler(back, seq), R, atol=2e-7)
+    if near >= 1e-3:
+        np.testing.assert_allclose(matrix_from_euler(back, seq), R, atol=1e-12)

@@ -86,3 +86,11 @@ def test_bad_inputs(rng):
         fit_rigid(src, src, weights=[1.0, 1.0, 1.0, -1.0])
     with pytest.raises(InputError, match="NaN"):
         fit_rigid(src, np.full((4, 3), np.nan))
+
+
+def test_mirrored_points_still_give_a_proper_rotation(rng):
+    src = rng.normal(0, 30, (10, 3))
+    dst = src * [-1.0, 1.0, 1.0]
+    fit = fit_rigid(src, dst)
+    assert np.linalg.det(fit.tf_dst_src[:3, :3]) == pytest.approx(1.0)
+    assert fit.rms > 1.0

@@ -29,7 +29,9 @@ middle one in [-90, 90]. Proper Euler sequences (first axis = third axis): the m
 in [0, 180]. At gimbal lock (middle angle +-90 degrees for Tait-Bryan, 0 or 180 for proper
 Euler) only the sum or difference of the first and third angles is defined; the third angle
 is then set to zero and the first carries the whole rotation, silently (no warning). The
-returned angles always reproduce the rotation.
+lock is declared when the middle angle is within about 1e-7 rad of the singular value
+(scipy's threshold); the returned angles then reproduce the rotation to about 1e-7 rad
+(matrix entries to ~1e-7), and to machine precision everywhere else.
 """
 
 from __future__ import annotations
