@@ -231,3 +231,21 @@ def test_points_straddling_the_source_are_rejected(rng, make_camera, make_points
     both = np.vstack([pts, mirrored])
     with pytest.raises(CalibrationError, match="both sides"):
         estimate_projection(both, project_points(P, both))
+
+
+def test_planar_object_in_several_placements(rng, make_camera):
+    """A planar L-frame is coplanar alone, but several tilted placements calibrate exactly."""
+    from scipy.spatial.transform import Rotation
+
+    P, *_ = make_camera(rng)
+    grid = np.array([[x, y, 0.0] for x in range(0, 100, 20) for y in range(0, 100, 20)])
+    grid -= grid.mean(axis=0)
+    with pytest.raises(CalibrationError, match="several placements"):
+        estimate_projection(grid, project_points(P, grid))
+    placed = []
+    for k in range(3):
+        rot = Rotation.from_rotvec(rng.normal(scale=0.4, size=3)).as_matrix()
+        placed.append(grid @ rot.T + rng.normal(scale=10.0, size=3) + [0, 0, 20.0 * k])
+    pts = np.vstack(placed)
+    P_est = estimate_projection(pts, project_points(P, pts))
+    assert same_up_to_scale(P_est, P) < 1e-9

@@ -98,3 +98,14 @@ def test_bad_inputs(rng, make_camera):
         triangulate(Ps, np.full((2, 1, 2), np.inf))
     with pytest.raises(InputError, match="at least one"):
         triangulate([], np.zeros((0, 1, 2)))
+
+
+def test_accepts_camera_objects(rng, make_camera, make_points):
+    from fluorotrack.geometry.camera import Camera
+
+    Ps = views(rng, make_camera, 2)
+    cams = [Camera(f"cam{i + 1}", P, 1024, 1024) for i, P in enumerate(Ps)]
+    pts = make_points(rng, 5)
+    uv = np.stack([c.project(pts) for c in cams])
+    np.testing.assert_allclose(triangulate(cams, uv), pts, atol=1e-9)
+    assert np.all(reprojection_rms(cams, pts, uv) < 1e-7)

@@ -30,7 +30,10 @@ def _check_inputs(
     if len(projections) == 0:
         raise InputError("projections: at least one camera is needed")
     Ps = np.stack(
-        [as_array(P, f"projections[{i}]", (3, 4), max_ndim=2) for i, P in enumerate(projections)]
+        [
+            as_array(getattr(P, "P", P), f"projections[{i}]", (3, 4), max_ndim=2)
+            for i, P in enumerate(projections)
+        ]
     )
     pix = as_array(uv, "uv", (None, None, 2), max_ndim=3, finite=False)
     if pix.shape[0] != Ps.shape[0]:
@@ -131,8 +134,9 @@ def triangulate(
 
     Parameters
     ----------
-    projections : sequence of (3, 4) array_like
-        One projection matrix per view (world mm -> pixels).
+    projections : sequence of (3, 4) array_like or Camera
+        One projection matrix per view (world mm -> pixels); a
+        :class:`~fluorotrack.geometry.camera.Camera` stands for its ``P``.
     uv : (n_views, N, 2) array_like
         Pixel positions of each point in each view; NaN where a view does not see a point.
     refine : bool
@@ -165,7 +169,7 @@ def reprojection_rms(
 
     Parameters
     ----------
-    projections : sequence of (3, 4) array_like
+    projections : sequence of (3, 4) array_like or Camera
     points : (N, 3) array_like
         World points, mm; NaN rows allowed (give NaN).
     uv : (n_views, N, 2) array_like
