@@ -1,3 +1,5 @@
+import pickle
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -198,6 +200,9 @@ def test_camera_object(rng, make_camera, make_points):
     assert np.all(lam > 0)
     np.testing.assert_allclose(C + lam[:, None] * d, pts, atol=1e-8)
     assert "cam1" in repr(cam)
+    copy = pickle.loads(pickle.dumps(cam))
+    np.testing.assert_array_equal(copy.P, cam.P)
+    assert not copy.P.flags.writeable and copy.width == 1024 and copy.name == "cam1"
     with pytest.raises(InputError, match="width"):
         Camera("cam1", P, 0, 1024)
     with pytest.raises(InputError, match="height"):

@@ -479,6 +479,10 @@ class Camera:
     def __repr__(self) -> str:
         return f"Camera(name={self.name!r}, width={self.width}, height={self.height})"
 
+    def __reduce__(self) -> tuple:
+        # Rebuild through __init__ so that an unpickled camera is validated and read-only.
+        return (type(self), (self.name, np.array(self.P), self.width, self.height))
+
     def project(self, points: np.ndarray) -> np.ndarray:
         """Project world points (N, 3) mm to pixels (N, 2); see :func:`project_points`."""
         return project_points(self.P, points)
