@@ -60,17 +60,6 @@ class JointKinematics:
     cutoff_hz: float | None = None
 
 
-def anatomical_poses(
-    poses: Mapping[int, np.ndarray], tf_model_anat: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Return the frames (sorted) and ``tf_world_anat`` (F, 4, 4) of one bone's poses."""
-    frames = np.array(sorted(int(k) for k in poses), dtype=np.int64)
-    tfs = np.stack([np.asarray(poses[int(k)], dtype=np.float64) for k in frames]) if len(
-        frames
-    ) else np.zeros((0, 4, 4))
-    return frames, tfs @ np.asarray(tf_model_anat, dtype=np.float64)
-
-
 def relative_kinematics(
     poses_moving: Mapping[int, np.ndarray],
     poses_reference: Mapping[int, np.ndarray],
