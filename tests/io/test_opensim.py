@@ -14,8 +14,14 @@ def test_round_trip(tmp_path):
     }
     path = write_mot(tmp_path / "j.mot", time, cols, name="subtalar")
     text = path.read_text().splitlines()
-    assert text[:6] == ["subtalar", "version=1", "nRows=6", "nColumns=4", "inDegrees=yes",
-                        "endheader"]
+    assert text[:6] == [
+        "subtalar",
+        "version=1",
+        "nRows=6",
+        "nColumns=4",
+        "inDegrees=yes",
+        "endheader",
+    ]
     assert text[6].split("\t") == ["time", "subtalar_theta", "subtalar_phi", "subtalar_tx"]
     motion = read_mot(path)
     assert motion.name == "subtalar"

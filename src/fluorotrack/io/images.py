@@ -85,12 +85,23 @@ def _read_single(path: Path) -> np.ndarray:
             raw = np.fromfile(path, dtype=np.uint8)
         except OSError as exc:
             raise InputError(f"{path}: cannot read image: {exc.strerror}") from None
-        image = cv2.imdecode(raw, cv2.IMREAD_UNCHANGED) if raw.size else None
+        image = _imdecode_quietly(raw) if raw.size else None
         if image is None:
             raise InputError(f"{path}: cannot read image (corrupt or not a {suffix} file)")
         if image.ndim == 3:
             image = image[..., ::-1] if image.shape[-1] == 3 else image[..., [2, 1, 0, 3]]
     return _to_native(image, path)
+
+
+def _imdecode_quietly(raw: np.ndarray) -> np.ndarray | None:
+    """``cv2.imdecode`` without OpenCV's own warning lines on stderr for corrupt files."""
+    logging = cv2.utils.logging
+    level = logging.getLogLevel()
+    logging.setLogLevel(logging.LOG_LEVEL_ERROR)
+    try:
+        return cv2.imdecode(raw, cv2.IMREAD_UNCHANGED)
+    finally:
+        logging.setLogLevel(level)
 
 
 def _read_dicom(path: Path) -> np.ndarray:
