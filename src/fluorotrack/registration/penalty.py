@@ -1,0 +1,52 @@
+"""Penalty terms between pairs of bones (Eq. 2 of Ito et al. 2015).
+
+A pair penalty returns a non-negative cost in mm for two bones at two poses; the
+objective subtracts ``mu`` times it. :class:`PenetrationPenalty` is the paper's
+penetration depth ``D_ij``, computed from each bone's signed distance field (see
+:mod:`fluorotrack.models.sdf` for the definition: the deepest vertex of either mesh inside
+the other, both directions, 0 when none or when the bounding spheres are apart).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from fluorotrack.models.bone import BoneModel
+from fluorotrack.models.sdf import bone_sdf, penetration_depth
+
+
+class PairPenalty(Protocol):
+    """What the optimiser needs from a pair penalty."""
+
+    def depth(
+        self, bone_a: BoneModel, tf_a: np.ndarray, bone_b: BoneModel, tf_b: np.ndarray
+    ) -> float:
+        """Non-negative cost (mm) of the pair at the given poses."""
+        ...
+
+
+class PenetrationPenalty:
+    """Penetration depth ``D_ij`` (mm) from signed distance fields.
+
+    Parameters
+    ----------
+    sdf_spacing : float, optional
+        Grid spacing (mm) of the signed distance fields computed on first use and cached
+        in ``BoneModel.extra["sdf"]``.
+    """
+
+    def __init__(self, sdf_spacing: float = 0.5) -> None:
+        self.sdf_spacing = float(sdf_spacing)
+
+    def prepare(self, bones: list[BoneModel]) -> None:
+        """Compute (or reuse) the signed distance field of every bone."""
+        for bone in bones:
+            bone_sdf(bone, spacing=self.sdf_spacing)
+
+    def depth(
+        self, bone_a: BoneModel, tf_a: np.ndarray, bone_b: BoneModel, tf_b: np.ndarray
+    ) -> float:
+        """Return the penetration depth of the pair, mm."""
+        return penetration_depth(bone_a, tf_a, bone_b, tf_b)

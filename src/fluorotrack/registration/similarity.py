@@ -1,0 +1,158 @@
+"""Similarity terms between a bone's pose and the edge images of one frame.
+
+A similarity term scores one bone at one pose against the prepared frame; the optimiser
+only calls :meth:`BoneSimilarity.score`, so another term (e.g. an intensity DRR term)
+plugs in by implementing that one method.
+
+Eq. (1) of Ito et al. (2015), :class:`EdgeSimilarity`
+-----------------------------------------------------
+For bone ``i`` and each camera ``c``::
+
+    S_i = sum_c  F_c . V'_c / (sqrt(F_c . F_c) sqrt(V'_c . V'_c))
+
+``F_c`` is the binary edge image of the frame (0/1), ``V'_c`` the twice-dilated virtual
+contour image of the bone at the pose (0..1, anti-aliased), and the dot products run over
+the pixels of a fixed region of interest: the bounding box of the bone's projection at the
+*initial* pose of the registration, enlarged by ``roi_margin_px + roi_margin_frac * size``
+on every side and clipped to the image. Fixing the ROI for the whole optimisation keeps
+``F . F`` constant, so the score changes only through ``V'``; contours that leave the ROI
+are clipped. A camera whose ROI holds no edge pixel, or whose ``V'`` is empty, adds 0.
+Each camera term lies in [0, 1], so ``S_i`` lies in [0, number of cameras].
+
+With ``edge_sigma > 0`` the edge image is blurred by a Gaussian of that many pixels
+before the products (the "gaussian" mode: a smoother score with a wider basin); 0 is the
+paper's binary ``F``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from fluorotrack.geometry.camera import Camera
+from fluorotrack.models.bone import BoneModel
+from fluorotrack.registration.contours import (
+    Roi,
+    contour_segments_px,
+    projected_roi,
+    render_virtual_edges,
+)
+
+
+class BoneSimilarity(Protocol):
+    """What the optimiser needs from a similarity term."""
+
+    def score(self, bone_index: int, tf_world_bone: np.ndarray) -> float:
+        """Similarity of bone ``bone_index`` at pose ``tf_world_bone`` (larger is better)."""
+        ...
+
+
+@dataclass(eq=False)
+class _View:
+    roi: Roi
+    edges: np.ndarray  # float32 (h, w), the ROI's F
+    ff: float
+
+
+class EdgeSimilarity:
+    """Eq. (1): summed normalised correlation of edge images and dilated contours.
+
+    Parameters
+    ----------
+    edge_images : mapping of str to (H, W) array
+        Edge image ``F`` per camera name (non-zero = edge).
+    cameras : mapping of str to Camera
+        The cameras, same names.
+    bones : sequence of BoneModel
+        The bones, indexed as in :meth:`score`.
+    initial : sequence of (4, 4) arrays
+        Initial pose of each bone; fixes the regions of interest.
+    min_contour_px : float
+        Contour chains shorter than this (projected px) are not drawn.
+    dilations : int, optional
+        3x3 dilations of the virtual image (paper: 2).
+    roi_margin_px, roi_margin_frac : float, optional
+        Enlargement of the ROI around the projected bone.
+    edge_sigma : float, optional
+        Gaussian blur (px) of ``F`` before correlation; 0 = the paper's binary ``F``.
+    antialias : bool, optional
+        Draw contours anti-aliased (sub-pixel) instead of 8-connected.
+    ramp : bool, optional
+        ``V'`` falls off linearly across the dilated band (see
+        :func:`~fluorotrack.registration.contours.render_virtual_edges`).
+    """
+
+    def __init__(
+        self,
+        edge_images: Mapping[str, np.ndarray],
+        cameras: Mapping[str, Camera],
+        bones: Sequence[BoneModel],
+        initial: Sequence[np.ndarray],
+        *,
+        min_contour_px: float,
+        dilations: int = 2,
+        roi_margin_px: float = 20.0,
+        roi_margin_frac: float = 0.1,
+        edge_sigma: float = 0.0,
+        antialias: bool = True,
+        ramp: bool = False,
+    ) -> None:
+        self.bones = list(bones)
+        self.camera_names = list(cameras)
+        self.min_contour_px = float(min_contour_px)
+        self.dilations = int(dilations)
+        self.antialias = bool(antialias)
+        self.ramp = bool(ramp)
+        self._P = {c: np.asarray(cameras[c].P, dtype=np.float64) for c in self.camera_names}
+        self._source = {c: np.asarray(cameras[c].source_position) for c in self.camera_names}
+        self.views: list[dict[str, _View]] = []
+        for bone, tf in zip(self.bones, initial, strict=True):
+            per_cam: dict[str, _View] = {}
+            for c in self.camera_names:
+                cam = cameras[c]
+                roi = projected_roi(
+                    bone, np.asarray(tf, dtype=np.float64), self._P[c], cam.width, cam.height,
+                    margin_px=roi_margin_px, margin_frac=roi_margin_frac,
+                )
+                if roi is None:
+                    continue
+                f = (np.asarray(edge_images[c])[roi.slices] > 0).astype(np.float32)
+                if edge_sigma > 0:
+                    f = cv2.GaussianBlur(f, (0, 0), sigmaX=edge_sigma, sigmaY=edge_sigma)
+                f = np.ascontiguousarray(f)
+                per_cam[c] = _View(roi=roi, edges=f, ff=float(np.dot(f.ravel(), f.ravel())))
+            self.views.append(per_cam)
+
+    def rois(self, bone_index: int) -> dict[str, Roi]:
+        """Return the fixed region of interest of a bone in each camera that sees it."""
+        return {c: v.roi for c, v in self.views[bone_index].items()}
+
+    def camera_scores(self, bone_index: int, tf_world_bone: np.ndarray) -> dict[str, float]:
+        """Return the per-camera terms of Eq. (1) (each in [0, 1])."""
+        bone = self.bones[bone_index]
+        out: dict[str, float] = {}
+        for c, view in self.views[bone_index].items():
+            if view.ff <= 0:
+                out[c] = 0.0
+                continue
+            seg = contour_segments_px(
+                bone, tf_world_bone, self._P[c], self._source[c], min_length=self.min_contour_px
+            )
+            v = render_virtual_edges(
+                seg, view.roi, dilations=self.dilations, antialias=self.antialias,
+                ramp=self.ramp,
+            ).ravel().astype(np.float32)
+            vv = float(np.dot(v, v))
+            if vv <= 0:
+                out[c] = 0.0
+                continue
+            out[c] = float(np.dot(view.edges.ravel(), v)) / (np.sqrt(view.ff) * np.sqrt(vv))
+        return out
+
+    def score(self, bone_index: int, tf_world_bone: np.ndarray) -> float:
+        """``S_i`` of Eq. (1) for bone ``bone_index`` at the given pose."""
+        return float(sum(self.camera_scores(bone_index, tf_world_bone).values()))

@@ -1,0 +1,109 @@
+import json
+
+import numpy as np
+import pytest
+
+from fluorotrack.errors import InputError
+from fluorotrack.geometry.transforms import rotation_angle_deg
+from fluorotrack.registration.solve import (
+    FrameRegistrar,
+    RegistrationOptions,
+    register_frame,
+)
+
+
+def pose_errors(tf_est, tf_true, centroid):
+    c_est = tf_est[:3, :3] @ centroid + tf_est[:3, 3]
+    c_true = tf_true[:3, :3] @ centroid + tf_true[:3, 3]
+    rot = rotation_angle_deg(tf_true[:3, :3].T @ tf_est[:3, :3])
+    return float(np.linalg.norm(c_est - c_true)), float(rot)
+
+
+@pytest.fixture(scope="module")
+def fine_cameras(phantoms):
+    return phantoms.make_cameras(pixel=0.5)
+
+
+@pytest.fixture(scope="module")
+def one_bone_images(phantoms, fine_cameras, lump):
+    return phantoms.render_images(fine_cameras, {"lump": lump}, {"lump": np.eye(4)})
+
+
+def test_recovers_a_perturbed_pose(phantoms, fine_cameras, lump, one_bone_images):
+    rng = np.random.default_rng(3)
+    opts = RegistrationOptions(min_contour_px=10.0)
+    registrar = FrameRegistrar(fine_cameras, {"lump": lump}, options=opts)
+    prepared = registrar.prepare(one_bone_images, frame=0)
+    assert registrar.prepare(one_bone_images, frame=0) is prepared
+    for _ in range(2):
+        init = {"lump": phantoms.perturb(np.eye(4), lump.centroid, rng, mm=2.0, deg=2.0)}
+        t0, r0 = pose_errors(init["lump"], np.eye(4), lump.centroid)
+        res = registrar.register(prepared, init, frame=0)
+        t, r = pose_errors(res.poses["lump"], np.eye(4), lump.centroid)
+        assert t < 0.3 and r < 1.2, (t0, r0, t, r)
+        assert res.objective > res.initial_objective
+        assert res.evaluations > res.iterations > 0 and res.seconds > 0
+        assert set(res.scores) == {"lump"} and res.penetration == {}
+
+
+def test_two_touching_bones_with_penalty(phantoms, fine_cameras):
+    from fluorotrack.models.sdf import penetration_depth
+
+    a = phantoms.make_bone("a", offset=(0.0, -15.5, 0.0))
+    b = phantoms.make_bone("b", offset=(0.0, 15.5, 0.0))
+    bones = {"a": a, "b": b}
+    truth = {"a": np.eye(4), "b": np.eye(4)}
+    assert penetration_depth(a, np.eye(4), b, np.eye(4)) == 0.0
+    gap = b.vertices[:, 1].min() - a.vertices[a.vertices[:, 0] < 25, 1].max()
+    assert 0 < gap < 1.5
+    images = phantoms.render_images(fine_cameras, bones, truth, seed=1)
+    rng = np.random.default_rng(5)
+    init = {n: phantoms.perturb(np.eye(4), bones[n].centroid, rng) for n in bones}
+    res = register_frame(images, fine_cameras, bones, init,
+                         options=RegistrationOptions(min_contour_px=10.0))
+    assert set(res.penetration) == {"a|b"}
+    assert res.penetration["a|b"] < 0.05
+    for n in bones:
+        t, r = pose_errors(res.poses[n], truth[n], bones[n].centroid)
+        assert t < 0.5 and r < 2.0, (n, t, r)
+    line = json.dumps(res.to_json())
+    back = json.loads(line)
+    assert back["frame"] == 0 and back["status"] in ("ok", "unconverged")
+    assert np.allclose(back["poses"]["a"], res.poses["a"])
+
+
+def test_options_from_mapping_and_errors(fine_cameras, lump, one_bone_images):
+    opts = RegistrationOptions.from_mapping({"mu": 10.0, "steps": [1.0, 0.5]})
+    assert opts.mu == 10.0 and opts.steps == (1.0, 0.5)
+    assert opts.to_dict()["steps"] == [1.0, 0.5]
+    with pytest.raises(InputError, match="unknown key"):
+        RegistrationOptions.from_mapping({"nope": 1})
+    with pytest.raises(InputError, match="similarity"):
+        RegistrationOptions(similarity="magic")
+    registrar = FrameRegistrar(fine_cameras, {"lump": lump})
+    with pytest.raises(InputError, match="cam2"):
+        registrar.prepare({"cam1": one_bone_images["cam1"]})
+    with pytest.raises(InputError, match="size"):
+        registrar.prepare({"cam1": one_bone_images["cam1"][:10],
+                           "cam2": one_bone_images["cam2"]})
+    prepared = registrar.prepare(one_bone_images)
+    with pytest.raises(InputError, match="lump"):
+        registrar.register(prepared, {})
+
+
+def test_camera_settings_thresholds_and_trapezoid(fine_cameras, lump, one_bone_images):
+    shift = np.array([[1.0, 0, 3.0], [0, 1, 0], [0, 0, 1]])
+    plain = FrameRegistrar(fine_cameras, {"lump": lump})
+    strict = FrameRegistrar(fine_cameras, {"lump": lump},
+                            settings={"cam1": {"canny_low": 200.0, "canny_high": 250.0}})
+    moved = FrameRegistrar(fine_cameras, {"lump": lump},
+                           settings={"cam1": {"trapezoid": shift}})
+    e_plain = plain.prepare(one_bone_images).edges["cam1"]
+    e_strict = strict.prepare(one_bone_images).edges["cam1"]
+    e_moved = moved.prepare(one_bone_images).edges["cam1"]
+    assert (e_strict > 0).sum() < (e_plain > 0).sum()
+    # the windowing percentiles move a little with the replicated border: compare edges
+    on_plain = e_plain[:, 37:277] > 0
+    on_moved = e_moved[:, 40:280] > 0
+    assert (on_plain & on_moved).sum() > 0.95 * on_plain.sum()
+    assert (on_plain & on_moved).sum() > 0.95 * on_moved.sum()
