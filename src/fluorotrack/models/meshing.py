@@ -1,0 +1,560 @@
+"""Closed bone surface meshes from binary masks, and their measured quality.
+
+:func:`mesh_from_mask` turns one bone's mask into a watertight, manifold triangle mesh with
+outward normals, in world millimetres:
+
+1. **Crop** the mask to its bounding box plus a margin (zeros beyond the volume's edge, so a
+   bone cut by the field of view is capped there).
+2. **Resample to a near-isotropic grid** by linear interpolation of the mask's indicator:
+   each index axis is refined by ``ceil(spacing / min(spacing))`` (2.5 mm slices of a
+   0.70 mm CT become 0.625 mm slices). Linear interpolation does not change the indicator's
+   0.5 iso-surface between original samples, so nothing is invented.
+3. **Gaussian smoothing** of the indicator with a standard deviation given in mm per axis
+   (default ``0.45 x`` the original voxel size along that axis, at least 0.35 mm): enough
+   to remove the terraces that thick slices leave, little enough to keep thin processes.
+4. **Marching cubes** (scikit-image, Lewiner) at level 0.5; the largest connected surface
+   is kept (one bone, one surface).
+5. **Taubin smoothing** (``trimesh.smoothing.filter_taubin``, lambda 0.5, mu -0.53), a
+   low-pass filter that does not shrink the mesh the way Laplacian smoothing does.
+6. **Decimation** to ``target_faces`` with quadric edge collapse (fast-simplification).
+7. **Volume restoration**: the smoothing steps still lose a little volume at thin, curved
+   parts; every vertex is moved along its area-weighted normal by one common offset
+   ``(V_label - V_mesh) / A_mesh`` (twice), which restores the label's voxel volume. The
+   offset (typically below 0.1 mm) is returned in the quality record.
+8. **Checks**: every edge shared by exactly two faces with opposite orientation, every
+   vertex a single fan of faces (no pinches), positive enclosed volume (outward normals).
+   A mesh failing a check raises :class:`~fluorotrack.errors.InputError` naming the problem.
+
+:func:`mesh_quality` measures a mesh against the mask it came from (see its docstring for
+the definition of the label boundary).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.ndimage as ndi
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from fluorotrack.errors import InputError
+
+#: Taubin smoothing parameters (pass-band ~0.1): lambda, mu, iterations.
+TAUBIN_LAMBDA = 0.5
+TAUBIN_MU = -0.53
+TAUBIN_ITERATIONS = 10
+#: Iso-level of the (smoothed) indicator, just off 0.5 so that no sample equals it.
+ISO_LEVEL = 0.5 + 1e-9
+#: Default decimation target (faces).
+DEFAULT_TARGET_FACES = 8000
+#: Smallest default Gaussian standard deviation, mm.
+MIN_SIGMA_MM = 0.35
+#: Default Gaussian standard deviation as a fraction of the original voxel size per axis.
+SIGMA_FRACTION = 0.45
+
+
+@dataclass(frozen=True)
+class MeshChecks:
+    """Topology of a triangle mesh.
+
+    Attributes
+    ----------
+    closed : bool
+        Every edge is used by exactly two faces.
+    oriented : bool
+        Every interior edge is traversed in opposite directions by its two faces.
+    vertex_manifold : bool
+        The faces around every vertex form a single fan (no pinched vertices).
+    n_components : int
+        Connected pieces (by shared edges).
+    volume : float
+        Signed enclosed volume (mm^3); positive for outward normals.
+    euler : int
+        Euler characteristic V - E + F (2 for a closed surface of genus 0 per piece).
+    """
+
+    closed: bool
+    oriented: bool
+    vertex_manifold: bool
+    n_components: int
+    volume: float
+    euler: int
+
+    @property
+    def watertight(self) -> bool:
+        """Closed, consistently oriented, vertex-manifold and enclosing a positive volume."""
+        return self.closed and self.oriented and self.vertex_manifold and self.volume > 0
+
+
+def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Return the signed volume enclosed by a closed triangle mesh (divergence theorem)."""
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+
+
+def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Return the total area of a triangle mesh, mm^2."""
+    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
+                                      axis=1).sum())
+
+
+def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshChecks:
+    """Check that a triangle mesh is a closed, oriented 2-manifold.
+
+    Parameters
+    ----------
+    vertices : (N, 3) array of float
+    faces : (M, 3) array of int
+
+    Returns
+    -------
+    MeshChecks
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    n_faces = faces.shape[0]
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    undirected = np.sort(directed, axis=1)
+    _, inverse, counts = np.unique(
+        undirected, axis=0, return_inverse=True, return_counts=True
+    )
+    inverse = inverse.ravel()
+    closed = bool(np.all(counts == 2))
+    # Oriented: each directed edge appears once (its twin runs the other way).
+    _, dcounts = np.unique(directed, axis=0, return_counts=True)
+    oriented = bool(np.all(dcounts == 1))
+    # Face connectivity through shared edges.
+    owner = np.tile(np.arange(n_faces), 3)
+    order = np.argsort(inverse, kind="stable")
+    inv_sorted, own_sorted = inverse[order], owner[order]
+    same = inv_sorted[1:] == inv_sorted[:-1]
+    a, b = own_sorted[:-1][same], own_sorted[1:][same]
+    graph = sp.coo_matrix((np.ones(a.size), (a, b)), shape=(n_faces, n_faces))
+    n_components, _ = connected_components(graph, directed=False)
+    # Vertex fans: nodes are (vertex, neighbour) pairs; in face (a, b, c) the corner at a
+    # joins the pairs (a, b) and (a, c). One connected component per fan.
+    corners = np.concatenate([faces, faces[:, [1, 2, 0]], faces[:, [2, 0, 1]]])
+    pair_keys = np.concatenate(
+        [corners[:, [0, 1]], corners[:, [0, 2]]]
+    )
+    uniq_pairs, pair_idx = np.unique(pair_keys, axis=0, return_inverse=True)
+    pair_idx = pair_idx.ravel()
+    n_corner = corners.shape[0]
+    link = sp.coo_matrix(
+        (np.ones(n_corner), (pair_idx[:n_corner], pair_idx[n_corner:])),
+        shape=(uniq_pairs.shape[0], uniq_pairs.shape[0]),
+    )
+    n_fans, _ = connected_components(link, directed=False)
+    n_used = np.unique(faces).size
+    vertex_manifold = bool(n_fans == n_used)
+    n_edges = counts.size
+    return MeshChecks(
+        closed=closed,
+        oriented=oriented,
+        vertex_manifold=vertex_manifold,
+        n_components=int(n_components),
+        volume=signed_volume(vertices, faces),
+        euler=int(n_used - n_edges + n_faces),
+    )
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Return unit area-weighted vertex normals, (N, 3)."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    tri = vertices[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # length = 2 * area
+    normals = np.zeros_like(vertices)
+    for c in range(3):
+        np.add.at(normals, faces[:, c], fn)
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals / np.where(norm > 0, norm, 1.0)
+
+
+def remove_unused_vertices(
+    vertices: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Drop vertices no face uses and renumber the faces."""
+    used, new_faces = np.unique(faces, return_inverse=True)
+    return np.ascontiguousarray(vertices[used]), new_faces.reshape(-1, 3).astype(np.int64)
+
+
+def largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the connected piece (by shared vertices) with the most faces."""
+    n_vert = vertices.shape[0]
+    rows = np.concatenate([faces[:, 0], faces[:, 1]])
+    cols = np.concatenate([faces[:, 1], faces[:, 2]])
+    graph = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n_vert, n_vert))
+    n, labels = connected_components(graph, directed=False)
+    if n > 1:
+        face_label = labels[faces[:, 0]]
+        keep = np.argmax(np.bincount(face_label))
+        faces = faces[face_label == keep]
+    return remove_unused_vertices(vertices, faces)
+
+
+#: Aggressiveness values of fast-simplification tried in turn until the result is manifold.
+DECIMATION_AGGRESSIVENESS = (7.0, 6.0, 5.0, 8.0, 4.0)
+
+
+def decimate(
+    vertices: np.ndarray, faces: np.ndarray, target_faces: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Reduce a closed mesh to about ``target_faces`` faces, keeping it a closed 2-manifold.
+
+    Quadric edge collapse (fast-simplification) can, rarely, fold the surface into
+    non-manifold edges. The result is therefore checked (:func:`check_mesh`) and the
+    collapse re-run with the next aggressiveness of :data:`DECIMATION_AGGRESSIVENESS` (and
+    then with a 2% larger target) until the output is closed, oriented and
+    vertex-manifold with as many pieces as the input.
+
+    Parameters
+    ----------
+    vertices : (N, 3) array of float
+    faces : (M, 3) array of int
+        Closed, oriented mesh.
+    target_faces : int
+
+    Returns
+    -------
+    vertices, faces : arrays
+        The reduced mesh (unused vertices removed).
+
+    Raises
+    ------
+    InputError
+        When no attempt gives a manifold mesh.
+    """
+    import fast_simplification
+
+    if faces.shape[0] <= target_faces:
+        return vertices, faces
+    n_pieces = check_mesh(vertices, faces).n_components
+    for target in (target_faces, int(round(1.02 * target_faces))):
+        for agg in DECIMATION_AGGRESSIVENESS:
+            v, f = fast_simplification.simplify(
+                np.asarray(vertices, dtype=np.float64),
+                np.asarray(faces, dtype=np.int32),
+                target_count=min(target, faces.shape[0] - 1),
+                agg=agg,
+            )
+            v, f = remove_unused_vertices(np.asarray(v, np.float64), np.asarray(f, np.int64))
+            if f.shape[0] > 1.1 * target:
+                continue  # this aggressiveness stops early: not a reduction to the target
+            checks = check_mesh(v, f)
+            if (
+                checks.closed
+                and checks.oriented
+                and checks.vertex_manifold
+                and checks.n_components == n_pieces
+            ):
+                return v, f
+    raise InputError(
+        f"mesh: decimation to {target_faces} faces did not give a manifold surface; "
+        "try another target_faces"
+    )
+
+
+def _crop_with_margin(
+    mask: np.ndarray, margin: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the bounding box of ``mask`` grown by ``margin`` (zero padded) and its start."""
+    nz = np.nonzero(mask.any(axis=(1, 2)))[0], np.nonzero(mask.any(axis=(0, 2)))[0], np.nonzero(
+        mask.any(axis=(0, 1))
+    )[0]
+    lo = np.array([a[0] for a in nz]) - margin
+    hi = np.array([a[-1] for a in nz]) + margin + 1
+    shape = hi - lo
+    out = np.zeros(tuple(shape), dtype=np.float64)
+    src_lo = np.maximum(lo, 0)
+    src_hi = np.minimum(hi, mask.shape)
+    dst_lo = src_lo - lo
+    dst_hi = dst_lo + (src_hi - src_lo)
+    out[dst_lo[0]:dst_hi[0], dst_lo[1]:dst_hi[1], dst_lo[2]:dst_hi[2]] = mask[
+        src_lo[0]:src_hi[0], src_lo[1]:src_hi[1], src_lo[2]:src_hi[2]
+    ]
+    return out, lo
+
+
+def _upsample_linear(field: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """Refine each axis by an integer factor with linear interpolation (samples kept)."""
+    for axis, f in enumerate(factors):
+        if f <= 1:
+            continue
+        n = field.shape[axis]
+        pos = np.arange((n - 1) * f + 1) / f
+        i0 = np.minimum(np.floor(pos).astype(np.int64), n - 2)
+        t = pos - i0
+        shape = [1, 1, 1]
+        shape[axis] = t.size
+        t = t.reshape(shape)
+        field = np.take(field, i0, axis=axis) * (1 - t) + np.take(field, i0 + 1, axis=axis) * t
+    return field
+
+
+def _indicator_grid(
+    mask: np.ndarray, affine: np.ndarray, margin_mm: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Crop and resample a mask's indicator near-isotropically.
+
+    Returns the refined float64 indicator, its (4, 4) index-to-world affine and the original
+    voxel spacing.
+    """
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    margin = np.ceil(margin_mm / spacing).astype(np.int64) + 2
+    crop, lo = _crop_with_margin(mask, margin)
+    factors = np.maximum(1, np.ceil(spacing / spacing.min() - 1e-6)).astype(np.int64)
+    fine = _upsample_linear(crop, factors)
+    fine_affine = affine @ np.diag([1 / factors[0], 1 / factors[1], 1 / factors[2], 1.0])
+    fine_affine[:3, 3] = affine[:3, :3] @ lo + affine[:3, 3]
+    return fine, fine_affine, spacing
+
+
+def _check_mask(mask: np.ndarray, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mask = np.asarray(mask)
+    affine = np.asarray(affine, dtype=np.float64)
+    if mask.ndim != 3:
+        raise InputError(f"mask: must be 3D, got shape {mask.shape}")
+    if affine.shape != (4, 4) or abs(np.linalg.det(affine[:3, :3])) < 1e-12:
+        raise InputError("affine: must be an invertible (4, 4) matrix")
+    mask = mask.astype(bool, copy=False)
+    if not mask.any():
+        raise InputError("mask: is empty (no voxel of the bone)")
+    return mask, affine
+
+
+def default_sigma_mm(spacing: np.ndarray) -> np.ndarray:
+    """Return the default Gaussian standard deviation per index axis, mm."""
+    return np.maximum(SIGMA_FRACTION * np.asarray(spacing, float), MIN_SIGMA_MM)
+
+
+def mesh_from_mask(
+    mask: np.ndarray,
+    affine: np.ndarray,
+    *,
+    target_faces: int = DEFAULT_TARGET_FACES,
+    smooth_sigma_mm: float | tuple[float, float, float] | None = None,
+    taubin_iterations: int = TAUBIN_ITERATIONS,
+    restore_volume: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Build a watertight surface mesh of a binary mask, in world mm.
+
+    Parameters
+    ----------
+    mask : (I, J, K) array of bool
+        The bone's voxels, ``mask[i, j, k]``.
+    affine : (4, 4) array of float
+        Index-to-world map of the mask's grid (any spacing, direction or flip).
+    target_faces : int
+        Face count after decimation (no decimation when the mesh is already smaller).
+    smooth_sigma_mm : float or (3,) floats, optional
+        Gaussian standard deviation per index axis in mm; default
+        :func:`default_sigma_mm` of the voxel size.
+    taubin_iterations : int
+        Taubin smoothing iterations (0 turns it off).
+    restore_volume : bool
+        Apply the final common normal offset that restores the label's voxel volume.
+
+    Returns
+    -------
+    vertices : (N, 3) array of float64
+        World mm (the affine's frame).
+    faces : (M, 3) array of int64
+        Counter-clockwise seen from outside (outward normals).
+
+    Raises
+    ------
+    InputError
+        Empty or non-3D mask, bad affine, a too small ``target_faces``, or a surface that
+        fails the watertight / manifold checks.
+    """
+    vertices, faces, _ = mesh_from_mask_with_info(
+        mask,
+        affine,
+        target_faces=target_faces,
+        smooth_sigma_mm=smooth_sigma_mm,
+        taubin_iterations=taubin_iterations,
+        restore_volume=restore_volume,
+    )
+    return vertices, faces
+
+
+def mesh_from_mask_with_info(
+    mask: np.ndarray,
+    affine: np.ndarray,
+    *,
+    target_faces: int = DEFAULT_TARGET_FACES,
+    smooth_sigma_mm: float | tuple[float, float, float] | None = None,
+    taubin_iterations: int = TAUBIN_ITERATIONS,
+    restore_volume: bool = True,
+) -> tuple[np.ndarray, np.ndarray, dict[str, float | int]]:
+    """Do :func:`mesh_from_mask` and also return a record of the steps.
+
+    Returns
+    -------
+    vertices, faces : arrays
+        As :func:`mesh_from_mask`.
+    info : dict
+        ``sigma_mm`` (3 floats), ``faces_marching_cubes``, ``faces``,
+        ``dropped_components`` (small separate surfaces discarded), ``volume_offset_mm``
+        (the common normal offset applied by the volume restoration).
+    """
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    mask, affine = _check_mask(mask, affine)
+    if int(target_faces) < 100:
+        raise InputError(f"target_faces: must be at least 100, got {target_faces}")
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    if smooth_sigma_mm is None:
+        sigma_mm = default_sigma_mm(spacing)
+    else:
+        sigma_mm = np.broadcast_to(np.asarray(smooth_sigma_mm, dtype=np.float64), (3,)).copy()
+        if np.any(sigma_mm < 0):
+            raise InputError(f"smooth_sigma_mm: must be >= 0, got {smooth_sigma_mm}")
+    fine, fine_affine, _ = _indicator_grid(mask, affine, margin_mm=4.0 * float(sigma_mm.max()))
+    fine_spacing = np.linalg.norm(fine_affine[:3, :3], axis=0)
+    if np.any(sigma_mm > 0):
+        fine = ndi.gaussian_filter(fine, sigma_mm / fine_spacing, mode="constant", cval=0.0)
+    if fine.max() <= 0.5:
+        raise InputError("mask: too thin to mesh after smoothing (every value below 0.5)")
+    # A sample exactly at the level makes marching cubes emit degenerate, unclosed pieces;
+    # the level is offset by 1e-9 (a shift of the surface by ~1e-9 voxel).
+    verts_idx, faces, _, _ = marching_cubes(
+        fine, level=ISO_LEVEL, gradient_direction="descent", allow_degenerate=False
+    )
+    vertices = verts_idx.astype(np.float64) @ fine_affine[:3, :3].T + fine_affine[:3, 3]
+    faces = faces.astype(np.int64)
+    n_mc_faces = int(faces.shape[0])
+    n_before = faces.shape[0]
+    vertices, faces = largest_component(vertices, faces)
+    n_pieces_dropped = int(n_before != faces.shape[0])
+    if signed_volume(vertices, faces) < 0:
+        faces = faces[:, ::-1].copy()
+    if taubin_iterations > 0:
+        tm = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+        trimesh.smoothing.filter_taubin(
+            tm, lamb=TAUBIN_LAMBDA, nu=TAUBIN_MU, iterations=int(taubin_iterations)
+        )
+        vertices = np.array(tm.vertices, dtype=np.float64)
+    if faces.shape[0] > target_faces:
+        vertices, faces = decimate(vertices, faces, int(target_faces))
+    offset_total = 0.0
+    if restore_volume:
+        target = float(mask.sum()) * abs(float(np.linalg.det(affine[:3, :3])))
+        for _ in range(2):
+            delta = (target - signed_volume(vertices, faces)) / surface_area(vertices, faces)
+            vertices = vertices + delta * vertex_normals(vertices, faces)
+            offset_total += delta
+    checks = check_mesh(vertices, faces)
+    problems = []
+    if not checks.closed:
+        problems.append("open edges or edges shared by more than two faces")
+    if not checks.oriented:
+        problems.append("inconsistent face orientation")
+    if not checks.vertex_manifold:
+        problems.append("pinched (non-manifold) vertices")
+    if checks.volume <= 0:
+        problems.append("non-positive enclosed volume")
+    if problems:
+        raise InputError(
+            "mask: the surface mesh is not watertight ("
+            + "; ".join(problems)
+            + "); try a larger target_faces or a smaller smooth_sigma_mm"
+        )
+    info: dict[str, float | int] = {
+        "sigma_mm": [float(s) for s in sigma_mm],  # type: ignore[dict-item]
+        "faces_marching_cubes": n_mc_faces,
+        "faces": int(faces.shape[0]),
+        "dropped_components": n_pieces_dropped,
+        "volume_offset_mm": float(offset_total),
+    }
+    return np.ascontiguousarray(vertices), np.ascontiguousarray(faces), info
+
+
+def label_boundary_mesh(mask: np.ndarray, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the label's reference boundary as a fine triangle mesh, in world mm.
+
+    The boundary is the 0.5 iso-surface of the mask's unsmoothed indicator, trilinearly
+    interpolated between voxel centres. It is extracted by marching cubes on the indicator
+    refined near-isotropically by linear interpolation (which samples the trilinear
+    interpolant exactly), so on thick slices it keeps the terraces of the data.
+    """
+    from skimage.measure import marching_cubes
+
+    mask, affine = _check_mask(mask, affine)
+    fine, fine_affine, _ = _indicator_grid(mask, affine, margin_mm=0.0)
+    # Samples half-way between voxel centres are exactly 0.5: ISO_LEVEL avoids the
+    # degenerate triangles they would give.
+    verts_idx, faces, _, _ = marching_cubes(fine, level=ISO_LEVEL, allow_degenerate=False)
+    vertices = verts_idx.astype(np.float64) @ fine_affine[:3, :3].T + fine_affine[:3, 3]
+    faces = faces.astype(np.int64)
+    tri = vertices[faces]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return vertices, faces[area2 > 1e-12]
+
+
+def boundary_distances(
+    vertices: np.ndarray, faces: np.ndarray, mask: np.ndarray, affine: np.ndarray
+) -> np.ndarray:
+    """Return each mesh vertex's distance to the label boundary, mm, (N,).
+
+    See :func:`label_boundary_mesh` for the boundary's definition; the distance is to the
+    nearest point of its triangles (``trimesh.proximity.closest_point``).
+    """
+    import trimesh
+
+    ref_v, ref_f = label_boundary_mesh(mask, affine)
+    ref = trimesh.Trimesh(vertices=ref_v, faces=ref_f, process=False)
+    _, distance, _ = trimesh.proximity.closest_point(ref, np.asarray(vertices, dtype=np.float64))
+    return np.asarray(distance, dtype=np.float64)
+
+
+def mesh_quality(
+    vertices: np.ndarray, faces: np.ndarray, mask: np.ndarray, affine: np.ndarray
+) -> dict[str, float | int | bool]:
+    """Measure a bone mesh against the mask it represents.
+
+    Parameters
+    ----------
+    vertices : (N, 3) array of float
+        World mm.
+    faces : (M, 3) array of int
+    mask : (I, J, K) array of bool
+        The bone's label.
+    affine : (4, 4) array of float
+        Index-to-world map of the mask.
+
+    Returns
+    -------
+    dict
+        ``n_vertices``, ``n_faces``; ``watertight`` (closed, oriented, vertex-manifold,
+        positive volume), ``n_components``, ``euler``; ``volume_mm3`` (mesh),
+        ``label_volume_mm3`` (voxel count x voxel volume), ``volume_ratio`` (their ratio);
+        ``mean_boundary_distance_mm``, ``p95_boundary_distance_mm``,
+        ``max_boundary_distance_mm``: distances from the mesh vertices to the label
+        boundary, the 0.5 iso-surface of the trilinearly interpolated unsmoothed indicator
+        (:func:`label_boundary_mesh`); ``in_plane_voxel_mm`` (the smaller of the first two
+        voxel sizes), the scale of the distance bound.
+    """
+    mask, affine = _check_mask(mask, affine)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    checks = check_mesh(vertices, faces)
+    label_volume = float(mask.sum()) * abs(float(np.linalg.det(affine[:3, :3])))
+    distance = boundary_distances(vertices, faces, mask, affine)
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    return {
+        "n_vertices": int(vertices.shape[0]),
+        "n_faces": int(faces.shape[0]),
+        "watertight": bool(checks.watertight),
+        "n_components": checks.n_components,
+        "euler": checks.euler,
+        "volume_mm3": checks.volume,
+        "label_volume_mm3": label_volume,
+        "volume_ratio": checks.volume / label_volume,
+        "mean_boundary_distance_mm": float(distance.mean()),
+        "p95_boundary_distance_mm": float(np.percentile(distance, 95)),
+        "max_boundary_distance_mm": float(distance.max()),
+        "in_plane_voxel_mm": float(min(spacing[0], spacing[1])),
+    }

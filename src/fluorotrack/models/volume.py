@@ -1,0 +1,189 @@
+"""CT volumes: reading NIfTI, NRRD, MHA and DICOM series with their world geometry.
+
+A :class:`Volume` holds the voxel array indexed ``data[i, j, k]`` (``i`` fastest in the file,
+i.e. SimpleITK's array transposed) and a 4x4 ``affine`` that maps ``(i, j, k, 1)`` to world
+millimetres in the file's physical frame (LPS, as ITK/SimpleITK). Voxel centres sit at
+integer indices. The affine is ``[D diag(spacing) | origin]`` with ``D`` the direction
+cosines, so oblique and flipped volumes keep every voxel at its true world position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import SimpleITK as sitk
+
+from fluorotrack.errors import InputError
+
+
+@dataclass(eq=False)
+class Volume:
+    """A 3D image on a regular grid placed in world space.
+
+    Parameters
+    ----------
+    data : (I, J, K) array
+        Voxel values, ``data[i, j, k]``.
+    affine : (4, 4) array of float
+        Maps voxel indices ``(i, j, k, 1)`` to world mm (LPS).
+    """
+
+    data: np.ndarray
+    affine: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.data = np.asarray(self.data)
+        self.affine = np.asarray(self.affine, dtype=np.float64)
+        if self.data.ndim != 3:
+            raise InputError(f"volume: data must be 3D, got shape {self.data.shape}")
+        if self.affine.shape != (4, 4):
+            raise InputError(f"volume: affine must be (4, 4), got {self.affine.shape}")
+
+    @property
+    def spacing(self) -> np.ndarray:
+        """Voxel size along i, j, k in mm, (3,)."""
+        return np.linalg.norm(self.affine[:3, :3], axis=0)
+
+    @property
+    def origin(self) -> np.ndarray:
+        """World position of voxel (0, 0, 0)'s centre, mm, (3,)."""
+        return self.affine[:3, 3].copy()
+
+    @property
+    def direction(self) -> np.ndarray:
+        """Direction cosines: column ``n`` is the unit world direction of index axis ``n``."""
+        return self.affine[:3, :3] / self.spacing
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Grid size ``(I, J, K)``."""
+        return tuple(int(n) for n in self.data.shape)  # type: ignore[return-value]
+
+
+def affine_from_geometry(
+    spacing: np.ndarray, origin: np.ndarray, direction: np.ndarray
+) -> np.ndarray:
+    """Return the (4, 4) index-to-world affine of an ITK-style geometry.
+
+    Parameters
+    ----------
+    spacing : (3,) array of float
+        Voxel size along i, j, k in mm.
+    origin : (3,) array of float
+        World position of voxel (0, 0, 0), mm.
+    direction : (3, 3) array of float
+        Direction cosines, column ``n`` the direction of index axis ``n`` (ITK's matrix).
+
+    Returns
+    -------
+    (4, 4) array of float
+    """
+    affine = np.eye(4)
+    affine[:3, :3] = np.asarray(direction, float).reshape(3, 3) * np.asarray(spacing, float)
+    affine[:3, 3] = np.asarray(origin, float)
+    return affine
+
+
+def volume_from_sitk(image: sitk.Image) -> Volume:
+    """Convert a 3D SimpleITK image to a :class:`Volume` (array transposed to ``[i, j, k]``)."""
+    if image.GetDimension() != 3:
+        raise InputError(f"volume: expected a 3D image, got {image.GetDimension()}D")
+    if image.GetNumberOfComponentsPerPixel() != 1:
+        raise InputError("volume: expected a scalar image, got a multi-component one")
+    data = np.ascontiguousarray(sitk.GetArrayFromImage(image).transpose(2, 1, 0))
+    affine = affine_from_geometry(
+        np.array(image.GetSpacing()),
+        np.array(image.GetOrigin()),
+        np.array(image.GetDirection()).reshape(3, 3),
+    )
+    return Volume(data=data, affine=affine)
+
+
+def volume_to_sitk(volume: Volume) -> sitk.Image:
+    """Convert a :class:`Volume` to a SimpleITK image with the same world geometry."""
+    image = sitk.GetImageFromArray(np.ascontiguousarray(volume.data.transpose(2, 1, 0)))
+    image.SetSpacing(tuple(float(s) for s in volume.spacing))
+    image.SetOrigin(tuple(float(o) for o in volume.origin))
+    image.SetDirection(tuple(float(d) for d in volume.direction.ravel()))
+    return image
+
+
+def read_volume(path: str | Path) -> Volume:
+    """Read a CT (or label map) with its world geometry.
+
+    Parameters
+    ----------
+    path : str or Path
+        A NIfTI (``.nii``, ``.nii.gz``), NRRD, MHA/MHD or other file SimpleITK reads, or a
+        folder holding one DICOM series.
+
+    Returns
+    -------
+    Volume
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, a folder without a DICOM series, a non-3D image.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    try:
+        if path.is_dir():
+            reader = sitk.ImageSeriesReader()
+            series = reader.GetGDCMSeriesIDs(str(path))
+            if not series:
+                raise InputError(f"{path}: folder holds no DICOM series")
+            if len(series) > 1:
+                raise InputError(
+                    f"{path}: folder holds {len(series)} DICOM series; give a folder with one"
+                )
+            files = reader.GetGDCMSeriesFileNames(str(path), series[0])
+            reader.SetFileNames(files)
+            image = reader.Execute()
+        else:
+            image = sitk.ReadImage(str(path))
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()
+        detail = first[-1] if first else "unreadable"
+        raise InputError(f"{path}: cannot read as a volume ({detail})") from exc
+    try:
+        return volume_from_sitk(image)
+    except InputError as exc:
+        raise InputError(f"{path}: {str(exc).removeprefix('volume: ')}") from exc
+
+
+def index_to_world(volume: Volume, ijk: np.ndarray) -> np.ndarray:
+    """Map voxel indices (fractional allowed) to world mm.
+
+    Parameters
+    ----------
+    volume : Volume
+    ijk : (N, 3) or (3,) array of float
+
+    Returns
+    -------
+    (N, 3) or (3,) array of float
+    """
+    ijk = np.asarray(ijk, dtype=np.float64)
+    return ijk @ volume.affine[:3, :3].T + volume.affine[:3, 3]
+
+
+def world_to_index(volume: Volume, xyz: np.ndarray) -> np.ndarray:
+    """Map world mm to fractional voxel indices (inverse of :func:`index_to_world`).
+
+    Parameters
+    ----------
+    volume : Volume
+    xyz : (N, 3) or (3,) array of float
+
+    Returns
+    -------
+    (N, 3) or (3,) array of float
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    inv = np.linalg.inv(volume.affine)
+    return xyz @ inv[:3, :3].T + inv[:3, 3]
