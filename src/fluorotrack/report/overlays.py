@@ -91,12 +91,18 @@ def draw_view(
         cv2.polylines(canvas, list(pts), False, colour, thickness, cv2.LINE_AA, SHIFT)
         anchor = pts.reshape(-1, 2).min(axis=0) / (1 << SHIFT)
         org = (int(max(anchor[0], 0)), int(max(anchor[1] - 4, 12)))
-        cv2.putText(canvas, name, org, cv2.FONT_HERSHEY_SIMPLEX, font, colour, 1, cv2.LINE_AA)
+        _label(canvas, name, org, font, colour)
     if title:
-        org = (6, int(18 * font / 0.6))
-        cv2.putText(canvas, title, org, cv2.FONT_HERSHEY_SIMPLEX, font, (255, 255, 255), 1,
-                    cv2.LINE_AA)  # fmt: skip
+        _label(canvas, title, (6, int(18 * font / 0.6)), font, (255, 255, 255))
     return canvas
+
+
+def _label(
+    canvas: np.ndarray, text: str, org: tuple[int, int], font: float, colour: tuple[int, ...]
+) -> None:
+    """Write ``text`` with a black outline, legible on dark and bright backgrounds."""
+    for col, width in (((0, 0, 0), 3), (colour, 1)):
+        cv2.putText(canvas, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, col, width, cv2.LINE_AA)
 
 
 def overlay_frame(

@@ -96,7 +96,7 @@ def plot_joint(
     ):
         x, y = _with_gaps(_time_axis(joint.frames, frame_rate)[0], joint.frames, values)
         for c in range(3):
-            ax.plot(x, y[:, c], color=colours[c], label=f"{names[c]}")
+            ax.plot(x, y[:, c], color=colours[c], marker=".", ms=3, label=f"{names[c]}")
         if truth is not None and truth_values is not None:
             xt, yt = _with_gaps(_time_axis(truth.frames, frame_rate)[0], truth.frames, truth_values)
             for c in range(3):
@@ -144,7 +144,7 @@ def plot_scores(
         frames = np.array(sorted(per), dtype=np.int64)
         if frames.size:
             x, y = _with_gaps(frames.astype(float), frames, np.array([per[k] for k in frames]))
-            ax_s.plot(x, y, color=bone_colour(i), label=bone)
+            ax_s.plot(x, y, color=bone_colour(i), marker=".", ms=3, label=bone)
         st = sorted((k, s) for (k, b), s in status.items() if b == bone)
         low = [k for k, s in st if s == "low-score"]
         bad = [k for k, s in st if is_failed_status(s)]
