@@ -493,22 +493,37 @@ def write_trial(folder: str | os.PathLike[str], spec: Mapping[str, Any]) -> Path
     InputError
         When the written trial does not load (the file is left in place for inspection).
     """
-    import tomli_w
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     doc = _plain(spec, folder)
     doc = {"format": TRIAL_FORMAT, **{k: v for k, v in doc.items() if k != "format"}}
     if "format" in spec:
         doc["format"] = spec["format"]
-    text = tomli_w.dumps(doc)
-    compact = _compact_arrays(text)
-    if tomllib.loads(compact) == tomllib.loads(text):
-        text = compact
+    text = dumps_toml(doc)
     path = folder / "trial.toml"
     path.write_text(text, encoding="utf-8")
     load_trial(path)
     return path
+
+
+def dumps_toml(doc: Mapping[str, Any]) -> str:
+    """Serialise a TOML document with tomli_w, matrices written one row per line.
+
+    Parameters
+    ----------
+    doc : mapping
+        Plain TOML values (lists, not numpy arrays).
+
+    Returns
+    -------
+    str
+        TOML text that ``tomllib`` reads back to ``doc``.
+    """
+    import tomli_w
+
+    text = tomli_w.dumps(doc)
+    compact = _compact_arrays(text)
+    return compact if tomllib.loads(compact) == tomllib.loads(text) else text
 
 
 def _compact_arrays(text: str) -> str:
