@@ -127,3 +127,15 @@ def test_load_bone_model_uses_frame_file(tmp_path: Path):
     np.testing.assert_array_equal(bone.tf_model_anat, tf)
     assert bone.extra["frame_method"] == "landmarks"
     assert bone.extra["frame_file"] == frame_file_for(mesh)
+
+
+def test_load_bone_model_without_frame_file_uses_inertia(tmp_path: Path):
+    box = trimesh.creation.box(extents=[30.0, 20.0, 10.0])
+    mesh = write_mesh(tmp_path / "box.stl", np.asarray(box.vertices) + [5.0, 6.0, 7.0], box.faces)
+    bone = load_bone_model(mesh, "box")
+    assert bone.extra["frame_file"] is None and bone.extra["frame_method"] == "inertia"
+    np.testing.assert_allclose(bone.centroid, [5.0, 6.0, 7.0], atol=1e-6)
+    rot = bone.tf_model_anat[:3, :3]
+    np.testing.assert_allclose(rot.T @ rot, np.eye(3), atol=1e-9)
+    # the principal axes of a box are its edges
+    np.testing.assert_allclose(np.abs(rot).max(axis=0), 1.0, atol=1e-6)
