@@ -261,7 +261,8 @@ def write_mayacam(
     if not exact and not approximate:
         raise InputError(
             f"camera {camera.name}: MayaCam 1.0 stores one principal distance and no skew "
-            f"(fx={fx:.6g}, fy={fy:.6g}, skew={skew:.3g}); write version 2 or allow approximation"
+            f"(fx={fx:.6g}, fy={fy:.6g}, skew={skew:.3g}); write version 2 or allow the "
+            "approximation (approximate=True, --approximate)"
         )
     f = 0.5 * (fx + fy)
     rot_world_cam_gl = R.T @ _FLIP_YZ
@@ -278,7 +279,7 @@ def write_mayacam(
         [u0, v0, z],
         [scale, width, height],
     ]
-    path.write_text(
-        "\n".join(",".join(_fmt(x) for x in row) for row in rows) + "\n", encoding="utf-8"
-    )
+    text = [",".join(_fmt(x) for x in row) for row in rows[:4]]
+    text.append(f"{_fmt(scale)},{width},{height}")
+    path.write_text("\n".join(text) + "\n", encoding="utf-8")
     return path
