@@ -113,6 +113,12 @@ def expect_error(path: Path, *fragments: str) -> str:
         ),
         ('mesh = "', 'meshx = 1\nmesh = "', ["meshx: unknown key"]),
         ("format =", "format = = ", ["invalid TOML"]),
+        (
+            '"truth/poses.csv"',
+            '"markers/ellipsoid.csv"',
+            ["truth: ellipsoid.csv is not a poses.csv"],
+        ),
+        ('"markers/ellipsoid.csv"', '"truth/poses.csv"', ["[bones.ellipsoid] markers", "header"]),
     ],
 )
 def test_validation_errors(tmp_path, old, new, fragments):

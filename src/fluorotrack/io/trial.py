@@ -332,8 +332,25 @@ def _bone(ctx: _Context, name: str, doc: Any) -> BoneSpec:
             raise ctx.error(where, f"must be N x 3 with N >= 1, got {shape}")
         if not np.all(np.isfinite(landmarks)):
             raise ctx.error(where, "must contain finite numbers only")
-    markers = ctx.file(f"[{table}] markers", doc["markers"]) if "markers" in doc else None
+    markers = None
+    if "markers" in doc:
+        from fluorotrack.io.xmalab import read_frame_spec
+
+        markers = ctx.file(f"[{table}] markers", doc["markers"])
+        try:
+            read_frame_spec(markers)
+        except InputError as exc:
+            raise ctx.error(f"[{table}] markers", str(exc)) from None
     return BoneSpec(name=name, mesh=mesh, initial_pose=pose, landmarks=landmarks, markers=markers)
+
+
+def _check_poses_header(ctx: _Context, path: Path) -> None:
+    from fluorotrack.io.poses import POSES_HEADER
+
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        header = fh.readline().strip().split(",")
+    if header[: len(POSES_HEADER)] != POSES_HEADER:
+        raise ctx.error("truth", f"{path.name} is not a poses.csv (header frame,bone,m00,...)")
 
 
 def _frames(n: int) -> str:
@@ -392,7 +409,10 @@ def load_trial(path: str | os.PathLike[str]) -> Trial:
     frame_rate = None
     if "frame_rate" in doc:
         frame_rate = _number(ctx, "frame_rate", doc["frame_rate"], positive=True)
-    truth = ctx.file("truth", doc["truth"]) if "truth" in doc else None
+    truth = None
+    if "truth" in doc:
+        truth = ctx.file("truth", doc["truth"])
+        _check_poses_header(ctx, truth)
 
     cameras_doc = _table(ctx, "[cameras]", doc.get("cameras", {}))
     if len(cameras_doc) < 2:

@@ -117,7 +117,10 @@ def _read_numeric_rows(path: Path, what: str) -> list[list[str]]:
     for line in text.splitlines():
         if line.strip() == "":
             continue
-        rows.append([cell.strip() for cell in line.split(",")])
+        cells = [cell.strip() for cell in line.split(",")]
+        while len(cells) > 1 and cells[-1] == "":
+            cells.pop()  # a trailing separator
+        rows.append(cells)
     return rows
 
 
