@@ -75,6 +75,12 @@ def test_video(tmp_path: Path):
     img = frames.read(3)
     assert img.dtype == np.uint8
     assert abs(float(img.mean()) - 120) < 3
+    # forwards, backwards, forwards again
+    means = [float(frames.read(k).mean()) for k in (0, 1, 4, 2, 3)]
+    np.testing.assert_allclose(means, [0, 40, 160, 80, 120], atol=3)
+    frames.close()
+    assert abs(float(frames.read(1).mean()) - 40) < 3
+    frames.close()
 
 
 def test_dicom_folder(tmp_path: Path):
@@ -85,6 +91,17 @@ def test_dicom_folder(tmp_path: Path):
     frames = open_frames(tmp_path)
     assert frames.shape == (12, 17)
     np.testing.assert_array_equal(frames.read(1), ramp(1))
+
+
+def test_multiframe_dicom(tmp_path: Path):
+    import SimpleITK as sitk
+
+    stack = np.stack([ramp(k) for k in range(3)])
+    sitk.WriteImage(sitk.GetImageFromArray(stack), str(tmp_path / "multi.dcm"))
+    frames = open_frames(tmp_path / "multi.dcm")
+    assert frames.n_frames == 3 and frames.shape == (12, 17)
+    for k in (2, 0, 1):
+        np.testing.assert_array_equal(frames.read(k), ramp(k))
 
 
 def test_write_tiff16_float_and_range(tmp_path: Path):

@@ -238,9 +238,13 @@ class DicomFrames(FrameSource):
         self.names = (
             [f"{path.name}#{k}" for k in range(self.n_frames)] if self.n_frames > 1 else [path.name]
         )
+        self._cache: np.ndarray | None = None
 
     def _read(self, k: int) -> np.ndarray:
-        data = _read_dicom(self.path)
+        if self._cache is None:
+            # SimpleITK decodes the whole file; keep it for the next frames
+            self._cache = _read_dicom(self.path)
+        data = self._cache
         if data.ndim == 3:
             data = data[k]
         return _to_native(data, self.path)
@@ -265,14 +269,24 @@ class VideoFrames(FrameSource):
         self.n_frames = n
         self.shape = (height, width)
         self.names = [f"{path.name}#{k}" for k in range(n)]
+        self._cap: cv2.VideoCapture | None = None
+        self._next = 0
+
+    def close(self) -> None:
+        """Release the video file (reopened by the next :meth:`read`)."""
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
 
     def _read(self, k: int) -> np.ndarray:
-        cap = cv2.VideoCapture(str(self.path))
-        try:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, k)
-            ok, frame = cap.read()
-        finally:
-            cap.release()
+        # one open capture, read forwards; seek only when frames are read out of order
+        if self._cap is None:
+            self._cap = cv2.VideoCapture(str(self.path))
+            self._next = 0
+        if k != self._next:
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, k)
+        ok, frame = self._cap.read()
+        self._next = k + 1 if ok else -1
         if not ok or frame is None:
             raise InputError(f"{self.path}: cannot decode video frame {k}")
         if frame.ndim == 3:
