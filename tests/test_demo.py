@@ -1,0 +1,147 @@
+"""The demo's orchestration: finished steps re-used, changed settings re-run, gaps reported."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from fluorotrack.demo import (
+    QUICK,
+    DemoSettings,
+    Step,
+    StepStore,
+    StepUnavailable,
+    run_command,
+    run_steps,
+    step_key,
+)
+from fluorotrack.errors import FluorotrackError, InputError
+
+
+class Counter:
+    """Step actions that write a file and count their calls."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.calls: list[str] = []
+
+    def writer(self, name: str, text: str = "x"):
+        def action():
+            self.calls.append(name)
+            path = self.root / f"{name}.txt"
+            path.write_text(text)
+            return {"text": text}, [path]
+
+        return action
+
+
+def _pipeline(c: Counter, *, a_setting: int = 1) -> list[Step]:
+    return [
+        Step("a", "write a", c.writer("a"), {"n": a_setting}),
+        Step("b", "write b", c.writer("b"), {}, ["a"]),
+        Step("c", "write c", c.writer("c"), {}, ["b"]),
+    ]
+
+
+def test_second_run_reuses_every_finished_step(tmp_path: Path) -> None:
+    c = Counter(tmp_path)
+    lines: list[str] = []
+    first = run_steps(_pipeline(c), StepStore(tmp_path / "steps.json"), log=lines.append)
+    assert [o.status for o in first.values()] == ["done"] * 3
+    assert c.calls == ["a", "b", "c"]
+    second = run_steps(_pipeline(c), StepStore(tmp_path / "steps.json"), log=lines.append)
+    assert [o.status for o in second.values()] == ["reused"] * 3
+    assert c.calls == ["a", "b", "c"]
+    assert second["b"].data == {"text": "x"}
+    assert sum("reused" in line for line in lines) == 3
+    doc = json.loads((tmp_path / "steps.json").read_text())
+    assert doc["format"] == "fluorotrack-demo-steps/1"
+    assert set(doc["steps"]) == {"a", "b", "c"}
+    assert doc["steps"]["a"]["outputs"] == [str(tmp_path / "a.txt")]
+
+
+def test_changed_setting_reruns_the_step_and_those_after_it(tmp_path: Path) -> None:
+    c = Counter(tmp_path)
+    run_steps(_pipeline(c), StepStore(tmp_path / "steps.json"), log=lambda s: None)
+    c.calls.clear()
+    out = run_steps(_pipeline(c, a_setting=2), StepStore(tmp_path / "steps.json"),
+                    log=lambda s: None)
+    assert c.calls == ["a", "b", "c"]
+    assert all(o.status == "done" for o in out.values())
+
+
+def test_missing_output_or_force_reruns(tmp_path: Path) -> None:
+    c = Counter(tmp_path)
+    run_steps(_pipeline(c), StepStore(tmp_path / "steps.json"), log=lambda s: None)
+    (tmp_path / "b.txt").unlink()
+    c.calls.clear()
+    out = run_steps(_pipeline(c), StepStore(tmp_path / "steps.json"), log=lambda s: None)
+    # b's key is unchanged (same settings, same upstream key): only b runs again.
+    assert c.calls == ["b"]
+    assert [o.status for o in out.values()] == ["reused", "done", "reused"]
+    c.calls.clear()
+    run_steps(_pipeline(c), StepStore(tmp_path / "steps.json"), force=True, log=lambda s: None)
+    assert c.calls == ["a", "b", "c"]
+
+
+def test_unavailable_and_failed_steps_skip_only_their_dependants(tmp_path: Path) -> None:
+    c = Counter(tmp_path)
+
+    def unavailable():
+        raise StepUnavailable("`fluorotrack nothing` is not available in this version")
+
+    def broken():
+        raise InputError("some.csv: bad row 3")
+
+    steps = [
+        Step("a", "a", c.writer("a")),
+        Step("gone", "gone", unavailable, {}, ["a"]),
+        Step("after-gone", "after", c.writer("after-gone"), {}, ["gone"]),
+        Step("broken", "broken", broken, {}, ["a"]),
+        Step("after-broken", "after", c.writer("after-broken"), {}, ["broken"]),
+        Step("independent", "independent", c.writer("independent"), {}, ["a"]),
+    ]
+    lines: list[str] = []
+    out = run_steps(steps, StepStore(tmp_path / "steps.json"), log=lines.append)
+    assert {n: o.status for n, o in out.items()} == {
+        "a": "done", "gone": "unavailable", "after-gone": "skipped", "broken": "failed",
+        "after-broken": "skipped", "independent": "done",
+    }  # fmt: skip
+    assert out["broken"].message == "some.csv: bad row 3"
+    assert out["after-gone"].message == "needs gone"
+    assert any("not available in this version" in line for line in lines)
+    # Nothing is recorded for steps that did not finish: a later run tries them again.
+    doc = json.loads((tmp_path / "steps.json").read_text())
+    assert set(doc["steps"]) == {"a", "independent"}
+
+
+def test_step_key_depends_on_settings_and_upstream() -> None:
+    k = step_key("s", {"x": 1}, ["u"])
+    assert k == step_key("s", {"x": 1}, ["u"])
+    assert k != step_key("s", {"x": 2}, ["u"])
+    assert k != step_key("s", {"x": 1}, ["v"])
+    assert k != step_key("t", {"x": 1}, ["u"])
+
+
+def test_corrupt_store_starts_afresh(tmp_path: Path) -> None:
+    path = tmp_path / "steps.json"
+    path.write_text("{ not json")
+    assert StepStore(path).records == {}
+
+
+def test_run_command_unknown_and_failing_commands(tmp_path: Path) -> None:
+    with pytest.raises(StepUnavailable, match="not available in this version"):
+        run_command(["no-such-command"])
+    with pytest.raises(FluorotrackError, match="exited with status 2"):
+        run_command(["evaluate", str(tmp_path / "missing"), str(tmp_path)])
+
+
+def test_settings_are_checked() -> None:
+    with pytest.raises(InputError, match="binning"):
+        DemoSettings(binning=3)
+    with pytest.raises(InputError, match="dynamic_frames"):
+        DemoSettings(dynamic_frames=0)
+    assert QUICK.binning == 8
+    assert "672 x 552" in DemoSettings().describe()
