@@ -39,3 +39,48 @@ def demo_meshes_dir(real_ct: CTPaths) -> Path:
 def demo_meshes(demo_meshes_dir: Path) -> dict[str, Path]:
     """Bone name -> mesh path of the four demo vertebrae (CT world mm, LPS)."""
     return build_demo_meshes(demo_meshes_dir)
+
+
+@pytest.fixture(scope="session")
+def simulated_trial(demo_meshes_dir: Path):
+    """Factory ``simulated_trial(preset="spine4-static", **overrides) -> Path`` of a trial folder.
+
+    Renders a small trial (binning 8, i.e. 336 x 276 pixels, unless overridden) with the
+    simulator into ``cache_dir()/"test-trials"/<preset>-<key>``, the key hashing the preset,
+    the settings and the simulator's code version, so later runs and other tests re-use it.
+    Overrides are :class:`fluorotrack.simulate.trial.SimulationOptions` fields or fields of
+    its geometry / formation / motion settings (``frames=2``, ``binning=4``, ``markers=True``,
+    ``tilt_deg=3``, ``photons=5e4``, ``fov="thorax"``, ``seed=1``...). Treat the folder as
+    read-only.
+    """
+    import hashlib
+    import json
+    import os
+    import shutil
+
+    from fluorotrack.simulate.trial import (
+        SimulationOptions,
+        code_version,
+        simulate,
+        with_overrides,
+    )
+
+    def make(preset: str = "spine4-static", **overrides) -> Path:
+        settings = {"binning": 8, **overrides}
+        options = with_overrides(
+            SimulationOptions(preset=preset, meshes=str(demo_meshes_dir)), **settings
+        )
+        text = json.dumps([options.to_dict(), code_version()], sort_keys=True, default=str)
+        key = hashlib.sha256(text.encode()).hexdigest()[:16]
+        folder = cache_dir() / "test-trials" / f"{preset}-{key}"
+        if not (folder / "simulation.json").is_file():
+            tmp = folder.with_name(f".{folder.name}.tmp{os.getpid()}")
+            shutil.rmtree(tmp, ignore_errors=True)
+            simulate(tmp, options)
+            try:
+                os.replace(tmp, folder)
+            except OSError:  # another process finished the same trial first
+                shutil.rmtree(tmp, ignore_errors=True)
+        return folder
+
+    return make

@@ -114,7 +114,7 @@ def hu_to_mu(
     *,
     mu_water: float = MU_WATER_60KEV,
     bone_threshold_hu: float = 150.0,
-    bone_gain: float = 1.5,
+    bone_gain: float = 2.0,
 ) -> np.ndarray:
     """Convert Hounsfield units to linear attenuation coefficients (1/mm, float32).
 

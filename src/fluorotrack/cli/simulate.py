@@ -1,0 +1,86 @@
+"""``fluorotrack simulate``: render a biplanar fluoroscopy trial with known truth from the CT."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from fluorotrack.cli._common import emit_json, info, progress
+from fluorotrack.errors import InputError
+
+NAME = "simulate"
+HELP = "render a simulated biplanar trial (images, truth, calibration) from the real CT"
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        mm, deg = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MM,DEG (e.g. 2,2), got {text!r}") from None
+    if mm < 0 or deg < 0:
+        raise argparse.ArgumentTypeError(f"initial error must be >= 0, got {text!r}")
+    return mm, deg
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the command's options."""
+    from fluorotrack.simulate.presets import PRESETS
+
+    parser.add_argument("--preset", required=True, choices=list(PRESETS),
+                        help="what to simulate (spine4-static, spine4-dynamic, ...)")
+    parser.add_argument("-o", "--output", required=True, type=Path, help="trial folder to write")
+    parser.add_argument("--binning", type=int, default=2, choices=(1, 2, 4, 8),
+                        help="detector binning of the 2688 x 2208 panels (default 2)")
+    parser.add_argument("--frames", type=int, default=None,
+                        help="number of frames (default: the preset's)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of motion, noise, errors")
+    parser.add_argument("--initial-error", type=_pair, default=(2.0, 2.0), metavar="MM,DEG",
+                        help="error of the initial poses (default 2,2)")
+    parser.add_argument("--fov", choices=("limb", "thorax"), default=None,
+                        help="tissue within a radius of the bones (limb, default) or whole CT")
+    parser.add_argument("--tilt", type=float, default=0.0, metavar="DEG",
+                        help="detector tilt (trapezoidal distortion), degrees")
+    parser.add_argument("--markers", action="store_true",
+                        help="fix 4 steel beads (1.5 mm) on every moving bone")
+    parser.add_argument("--photons", type=float, default=None,
+                        help="unattenuated quanta per pixel (default 2e4)")
+    parser.add_argument("--no-calibration", action="store_true",
+                        help="skip the calibration folder")
+    parser.add_argument("--meshes", type=Path, default=None,
+                        help="folder of <bone>.stl in CT mm (default: the demo meshes)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command."""
+    from fluorotrack.simulate.trial import SimulationOptions, n_steps, simulate, with_overrides
+
+    if args.frames is not None and args.frames < 1:
+        raise InputError(f"--frames: need at least 1, got {args.frames}")
+    overrides: dict = {"binning": args.binning, "seed": args.seed, "tilt_deg": args.tilt,
+                       "initial_error": args.initial_error, "markers": args.markers,
+                       "calibration": not args.no_calibration}
+    if args.frames is not None:
+        overrides["frames"] = args.frames
+    if args.fov is not None:
+        overrides["fov"] = args.fov
+    if args.photons is not None:
+        if args.photons <= 0:
+            raise InputError(f"--photons: must be > 0, got {args.photons}")
+        overrides["photons"] = args.photons
+    if args.meshes is not None:
+        overrides["meshes"] = str(args.meshes)
+    options = with_overrides(SimulationOptions(preset=args.preset), **overrides)
+    with progress(f"simulate {args.preset}", n_steps(options), unit="images") as advance:
+        summary = simulate(args.output, options, progress=advance)
+    short = {k: summary[k] for k in ("preset", "output", "frames", "bones", "max_penetration_mm",
+                                     "seconds_per_frame", "calibration", "fov", "seed")
+             if k in summary}
+    short["seconds_total"] = summary["seconds"]["total"]
+    if args.json:
+        emit_json(short)
+    else:
+        info(f"wrote {summary['output']}: preset {summary['preset']}, "
+             f"{summary.get('frames', 0)} frames, max interpenetration "
+             f"{summary.get('max_penetration_mm', 0.0):.3f} mm, "
+             f"{summary['seconds']['total']:.1f} s")
+    return 0
