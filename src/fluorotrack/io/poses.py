@@ -72,7 +72,7 @@ class PoseRow:
 
 def _format_value(value: object) -> str:
     if isinstance(value, str):
-        return value
+        return value.replace("\r", " ").replace("\n", " ")  # one line per row
     if isinstance(value, bool | np.bool_):
         return str(bool(value))
     if isinstance(value, int | np.integer):
@@ -276,7 +276,9 @@ def read_complete_frames(path: str | os.PathLike[str]) -> list[PoseRow]:
 
     A trailing line without its newline (or one that does not parse) marks an interrupted
     write: it is dropped together with the other rows of its frame. A missing file or one
-    without a complete header reads as no rows. Used to resume tracking.
+    without a complete header reads as no rows. Used to resume tracking. (A write cut exactly
+    at a line end cannot be told from a frame whose other bones were not solved; each frame is
+    written in one call, which makes that case unlikely.)
 
     Parameters
     ----------
