@@ -352,3 +352,31 @@ def test_tra_layout_and_errors(tmp_path):
     path.write_text("1,2,3\n")
     with pytest.raises(InputError, match="3 values, expected 16"):
         read_tra(path)
+
+
+def xmalab_dlt(K, R, t, height):
+    """XMALab's Camera::getDLT, written out independently (for the test)."""
+    D = np.diag([-1.0, 1.0, -1.0])
+    K2 = K.copy()
+    K2[1, 2] = (height - 1) - K[1, 2]
+    out = (K2 @ np.column_stack([D @ R, D @ t])).ravel()
+    dlt = np.empty(12)
+    for i in range(4):
+        dlt[i] = (out[i] + out[i + 8]) / out[11]
+        dlt[i + 4] = (out[i + 4] + out[i + 8]) / out[11]
+        dlt[i + 8] = out[i + 8] / out[11]
+    return dlt[:11]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_dlt_matches_xmalab_writer(tmp_path, seed):
+    cam = random_camera(seed, square=True)  # XMALab's K has no skew
+    K, R, t = cam.krt()
+    expected = xmalab_dlt(K, R, t, cam.height)
+    path = write_dlt_csv(tmp_path / "dlt.csv", [cam.P], [cam.height])
+    ours = np.array([float(line) for line in path.read_text().splitlines()])
+    np.testing.assert_allclose(ours, expected, rtol=1e-9, atol=1e-12)
+    (back,) = read_dlt_csv(path, [cam.height])
+    assert_same_projection(
+        cam, Camera("b", back, cam.width, cam.height), points_in_front(cam, seed), atol=1e-6
+    )
