@@ -256,3 +256,35 @@ def test_corrupt_frame_is_named_when_read(tmp_path):
     trial = load_trial(folder)
     with pytest.raises(InputError, match="0001.png"):
         trial.read_frame(1)
+
+
+WRIST = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "autoscoper-wrist"
+
+
+@pytest.mark.skipif(
+    not WRIST.is_dir(), reason=f"real Autoscoper wrist sample not present at {WRIST.resolve()}"
+)
+def test_real_wrist_trial_with_mayacam_cameras(tmp_path):
+    """A trial on the real wrist radiographs and their MayaCam 2.0 calibration."""
+    folder = copy_example(tmp_path)
+    wrist = WRIST.resolve()
+    spec = {
+        "name": "wrist",
+        "cameras": {
+            f"cam{i}": {
+                "images": str(wrist / "XMA_UND" / f"xr_data_wrist_cam0{i}"),
+                "mayacam": str(wrist / "Calibration" / f"xr_calib_wrist_cam0{i}.txt"),
+            }
+            for i in (1, 2)
+        },
+        "bones": {"ellipsoid": {"mesh": "meshes/ellipsoid.stl"}},
+    }
+    (folder / "trial.toml").unlink()
+    trial = load_trial(write_trial(folder, spec))
+    assert trial.n_frames == 3
+    assert trial.frames["cam2"].names[0] == "xr_rad_uln_cam02_UND.0002.tif"
+    for cam in trial.cameras.values():
+        assert (cam.width, cam.height) == (1760, 1760)
+        u, v = cam.project(np.zeros((1, 3)))[0]  # the calibration origin is in view
+        assert 0 < u < cam.width and 0 < v < cam.height
+    assert trial.camera_settings["cam1"].calibration.startswith("mayacam:")
