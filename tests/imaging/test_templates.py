@@ -70,8 +70,25 @@ def test_templates_outside_the_image_or_flat_are_rejected():
     flat = img.copy()
     flat[20:60, 20:60] = 7.0
     assert extract_template(flat, np.array([40.0, 40.0]), 15) is None
+    flat[20:60, 20:60] += np.random.default_rng(0).normal(0, 1.0, (40, 40))  # faint noise
+    assert extract_template(flat, np.array([40.0, 40.0]), 15) is not None
+    assert extract_template(flat, np.array([40.0, 40.0]), 15, min_std=0.02 * img.std()) is None
+    assert extract_template(img, np.array([40.0, 40.0]), 15, min_std=0.02 * img.std()) is not None
     with pytest.raises(ValueError):
         extract_template(img, np.array([50.0, 50.0]), 14)
+
+
+def test_flat_image_windows_never_match():
+    # OpenCV gives flat windows a correlation of 0 or +-1; they must not win
+    img = _texture(seed=2)
+    tpl = extract_template(img, np.array([60.0, 60.0]), 15)
+    target = np.full_like(img, 2000.0)
+    target[40:120, 100:180] = img[20:100, 40:120]  # the textured part moved by (60, 20)
+    m = match_template(target, tpl, np.array([100.0, 70.0]), radius=40)
+    np.testing.assert_allclose(m.uv, [120.0, 80.0], atol=0.1)
+    assert m.score > 0.99
+    m = match_template(np.full_like(img, 5.0), tpl, np.array([60.0, 60.0]), radius=10)
+    assert m.score <= -1.0 + 1e-6
 
 
 def test_search_window_outside_image_not_found():

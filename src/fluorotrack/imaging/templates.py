@@ -28,9 +28,9 @@ import numpy as np
 PAPER_TEMPLATE_PX = 30
 PAPER_IMAGE_WIDTH_PX = 2688
 
-#: A template whose grey-level standard deviation is below this fraction of the image's
-#: is treated as flat (no structure to match): its correlation would be noise.
-FLAT_TEMPLATE_RATIO = 1e-3
+#: Image windows whose grey-level standard deviation is below this fraction of the
+#: template's cannot be a match (their normalised correlation is numerically meaningless).
+MIN_WINDOW_STD_RATIO = 0.2
 
 
 def template_size_for(width: int, *, paper_px: int = PAPER_TEMPLATE_PX, minimum: int = 9) -> int:
@@ -78,7 +78,9 @@ def as_float_image(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image, dtype=np.float32)
 
 
-def extract_template(image: np.ndarray, uv: np.ndarray, size: int) -> np.ndarray | None:
+def extract_template(
+    image: np.ndarray, uv: np.ndarray, size: int, *, min_std: float = 0.0
+) -> np.ndarray | None:
     """Cut a ``size`` x ``size`` patch centred on the sub-pixel position ``uv``.
 
     Bilinear interpolation (:func:`cv2.getRectSubPix`) puts the patch's centre pixel exactly
@@ -92,6 +94,10 @@ def extract_template(image: np.ndarray, uv: np.ndarray, size: int) -> np.ndarray
         Patch centre ``(u, v)``, px.
     size : int
         Odd patch side, px.
+    min_std : float, optional
+        A patch whose grey-level standard deviation is not above this is flat (nothing to
+        match: its correlation with anything would be noise) and rejected. Callers pass a
+        fraction of the image's contrast (e.g. 2 % of its standard deviation).
 
     Returns
     -------
@@ -109,8 +115,7 @@ def extract_template(image: np.ndarray, uv: np.ndarray, size: int) -> np.ndarray
     if u - r < 0 or v - r < 0 or u + r > w - 1 or v + r > h - 1:
         return None
     patch = cv2.getRectSubPix(img, (size, size), (u, v))
-    scale = float(np.std(img)) or 1.0
-    if float(np.std(patch)) < FLAT_TEMPLATE_RATIO * scale:
+    if not float(np.std(patch)) > max(float(min_std), 0.0):
         return None
     return patch
 
@@ -125,10 +130,21 @@ class Match:
         Best position of the template centre, sub-pixel, px (NaN when not found).
     score : float
         Peak normalised cross-correlation in ``[-1, 1]`` (NaN when not found).
+    runner_up : float
+        Highest other local maximum (3 x 3) of the correlation in the window, the peak's
+        neighbours excluded (-1 when there is none). A runner-up close to ``score`` means
+        the match is ambiguous: the template sits on a straight edge (the aperture
+        problem: a ridge of near-equal maxima) or on a repeated pattern.
     """
 
     uv: np.ndarray
     score: float
+    runner_up: float = -1.0
+
+    @property
+    def distinctness(self) -> float:
+        """``score - runner_up``: how much the peak stands out (NaN when not found)."""
+        return float(self.score - self.runner_up)
 
     @property
     def found(self) -> bool:
@@ -136,7 +152,7 @@ class Match:
         return bool(np.isfinite(self.score))
 
 
-_NOT_FOUND = Match(uv=np.array([np.nan, np.nan]), score=float("nan"))
+_NOT_FOUND = Match(uv=np.array([np.nan, np.nan]), score=float("nan"), runner_up=float("nan"))
 
 
 def _parabola_offset(left: float, centre: float, right: float) -> float:
@@ -169,8 +185,8 @@ def match_template(
     Returns
     -------
     Match
-        Sub-pixel centre and peak correlation; not found when the window leaves no room
-        for the template inside the image.
+        Sub-pixel centre, peak correlation and runner-up; not found when the window leaves
+        no room for the template inside the image.
     """
     img = as_float_image(image)
     tpl = as_float_image(template)
@@ -193,6 +209,15 @@ def match_template(
     window = img[v_lo - r : v_hi + r + 1, u_lo - r : u_hi + r + 1]
     ncc = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
     ncc = np.nan_to_num(ncc, nan=-1.0, posinf=-1.0, neginf=-1.0)
+    # OpenCV returns 0 or +-1 where the image window is (nearly) flat; such positions
+    # hold no evidence: rule out windows much flatter than the template.
+    centred = window - np.float32(window.mean())
+    box = np.ones_like(tpl)
+    n_px = float(s * s)
+    mean = cv2.matchTemplate(centred, box, cv2.TM_CCORR) / n_px
+    mean_sq = cv2.matchTemplate(centred * centred, box, cv2.TM_CCORR) / n_px
+    window_std = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0))
+    ncc[window_std < MIN_WINDOW_STD_RATIO * float(np.std(tpl))] = -1.0
     iv, iu = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
     peak = float(ncc[iv, iu])
     du = dv = 0.0
@@ -201,7 +226,12 @@ def match_template(
     if 0 < iv < ncc.shape[0] - 1:
         dv = _parabola_offset(ncc[iv - 1, iu], peak, ncc[iv + 1, iu])
     uv = np.array([u_lo + iu + du, v_lo + iv + dv], dtype=np.float64)
-    return Match(uv=uv, score=min(peak, 1.0))
+    # Runner-up: the best *other* local maximum (3 x 3), the peak's neighbours excluded.
+    local_max = ncc >= cv2.dilate(ncc, np.ones((3, 3), np.uint8))
+    local_max[max(iv - 1, 0) : iv + 2, max(iu - 1, 0) : iu + 2] = False
+    others = ncc[local_max]
+    runner_up = float(others.max()) if others.size else -1.0
+    return Match(uv=uv, score=min(peak, 1.0), runner_up=min(runner_up, 1.0))
 
 
 def corner_response(image: np.ndarray, *, block_size: int = 5, sigma: float = 1.0) -> np.ndarray:

@@ -4,8 +4,12 @@ A trial may list landmarks per bone (``[bones.NAME] landmarks``, model points, m
 used as given. Otherwise :func:`select_landmarks` picks them automatically, once, in the
 first tracked frame, by this rule:
 
-1. Candidates are the bone's mesh vertices (at most ``max_candidates``, evenly
-   sub-sampled), projected into every view through the first frame's registered pose.
+1. Candidates are model points of the bone: its mesh vertices and the nodes inside the
+   mesh of its signed distance field grid (:func:`fluorotrack.models.sdf.bone_sdf`), half
+   of at most ``max_candidates`` from each, evenly sub-sampled; they are projected into
+   every view through the first good frame's registered pose. X-rays see through the bone,
+   so internal structure (trabecular texture, cortical walls seen edge-on) counts as much
+   as the outline.
 2. In each view, a candidate's *distinctiveness* is the Shi-Tomasi corner response
    (smallest eigenvalue of the structure tensor over a block of half the template side,
    :func:`~fluorotrack.imaging.templates.corner_response`) at its projection, divided by the
@@ -15,8 +19,10 @@ first tracked frame, by this rule:
    Candidates whose template leaves the image, or whose projection lies inside another
    bone's silhouette, score 0.
 3. A candidate's score is the smallest of its per-view scores, so a landmark must be
-   distinctive in *both* views (its two templates follow the same model point, which keeps
-   the pair epipolar-consistent by construction).
+   distinctive in *both* views. A 3D feature (a dense spot, a corner of the bone) projects
+   onto distinctive pixels in both views only near its true position, so the minimum over
+   views favours model points at real features: their two templates follow the same
+   feature, which keeps the pair epipolar-consistent.
 4. Landmarks are taken greedily by decreasing score; a candidate whose projection is within
    one template side of an already chosen landmark in any view is skipped. At most
    ``n_landmarks`` are taken; candidates scoring below ``min_score`` are never taken.
@@ -35,6 +41,7 @@ from fluorotrack.geometry.camera import Camera
 from fluorotrack.geometry.transforms import apply_transform
 from fluorotrack.imaging.templates import corner_response
 from fluorotrack.models.bone import BoneModel
+from fluorotrack.models.sdf import bone_sdf
 
 
 def silhouette_mask(bone: BoneModel, tf_world_bone: np.ndarray, camera: Camera) -> np.ndarray:
@@ -65,6 +72,17 @@ def silhouette_mask(bone: BoneModel, tf_world_bone: np.ndarray, camera: Camera) 
     for tri in pts[bone.faces]:
         cv2.fillConvexPoly(mask, tri, 1, lineType=cv2.LINE_8, shift=shift)
     return mask.astype(bool)
+
+
+def _candidates(bone: BoneModel, max_candidates: int) -> np.ndarray:
+    half = max(1, max_candidates // 2)
+    step = max(1, int(np.ceil(bone.vertices.shape[0] / half)))
+    surface = bone.vertices[::step]
+    sdf = bone_sdf(bone)
+    ijk = np.argwhere(sdf.values <= 0.0)
+    step = max(1, int(np.ceil(ijk.shape[0] / half)))
+    inner = sdf.origin + sdf.spacing * ijk[::step].astype(np.float64)
+    return np.concatenate([surface, inner], axis=0)
 
 
 def select_landmarks(
@@ -107,12 +125,12 @@ def select_landmarks(
     Returns
     -------
     (K, 3) ndarray
-        Landmarks in model coordinates, mm, best first (``K <= n_landmarks``; may be fewer
-        than three when the bone shows too little structure).
+        Landmarks in model coordinates (mesh vertices or interior points), mm, best
+        first (``K <= n_landmarks``; may be fewer than three when the bone shows too
+        little structure).
     """
     tf = np.asarray(tf_world_bone, dtype=np.float64)
-    step = max(1, int(np.ceil(bone.vertices.shape[0] / max_candidates)))
-    candidates = bone.vertices[::step]
+    candidates = _candidates(bone, max_candidates)
     points = apply_transform(tf, candidates)
     score = np.full(candidates.shape[0], np.inf)
     uv_views: list[np.ndarray] = []

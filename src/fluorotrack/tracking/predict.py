@@ -89,9 +89,12 @@ class TemplateOptions:
         Template side, px (odd); None: the paper's 30 px at 2688 px scaled with each image's
         width (:func:`~fluorotrack.imaging.templates.template_size_for`).
     search_px : int or None
-        Half-width of the search window around the guess, px; None: twice the template side.
+        Half-width of the search window around the guess, px; None: four template sides.
     min_correlation : float
         Matches whose peak correlation is below this are ignored.
+    min_distinctness : float
+        Matches whose peak exceeds the window's next local maximum of the correlation by
+        less than this are ambiguous (an edge, a repeated pattern) and ignored.
     max_reprojection_px : float
         A landmark whose two matches do not triangulate consistently (RMS reprojection error
         above this, px: an epipolar mismatch) is ignored.
@@ -99,14 +102,19 @@ class TemplateOptions:
         Landmarks farther than this from the rigid fit are dropped and the fit repeated.
     min_landmarks : int
         Fewest matched, consistent landmarks accepted (at least 3, not collinear).
+    min_contrast : float
+        A template whose grey-level standard deviation is below this fraction of its
+        image's is flat and not used.
     """
 
     template_px: int | None = None
     search_px: int | None = None
     min_correlation: float = 0.6
+    min_distinctness: float = 0.02
     max_reprojection_px: float = 3.0
     max_residual_mm: float = 2.0
     min_landmarks: int = 3
+    min_contrast: float = 0.02
 
     def __post_init__(self) -> None:
         if self.template_px is not None and (self.template_px < 3 or self.template_px % 2 != 1):
@@ -126,7 +134,7 @@ class TemplateOptions:
 
     def search_radius(self, camera: Camera) -> int:
         """Return the search half-width used in ``camera``'s images, px."""
-        return self.search_px if self.search_px is not None else 2 * self.template_size(camera)
+        return self.search_px if self.search_px is not None else 4 * self.template_size(camera)
 
 
 @dataclass
@@ -169,6 +177,7 @@ def predict_by_templates(
     *,
     tf_guess: np.ndarray | None = None,
     options: TemplateOptions | None = None,
+    search_scale: float = 1.0,
 ) -> TemplatePrediction:
     """Predict a bone's pose in a new frame by template matching of its landmarks.
 
@@ -187,6 +196,9 @@ def predict_by_templates(
         are centred on the landmarks' projections through it. Default ``tf_last``.
     options : TemplateOptions, optional
         Thresholds and sizes.
+    search_scale : float, optional
+        Multiplies the search half-width, e.g. by the number of frames since
+        ``images_last`` when failed frames were skipped.
 
     Returns
     -------
@@ -208,17 +220,22 @@ def predict_by_templates(
     for c, name in enumerate(names):
         cam = cameras[name]
         size = options.template_size(cam)
-        radius = options.search_radius(cam)
+        radius = max(1, int(round(options.search_radius(cam) * search_scale)))
         uv_last = cam.project(p_last)
         uv_guess = cam.project(p_guess)
         corr[name] = np.full(n, np.nan)
+        min_std = options.min_contrast * float(np.std(images_last[name]))
         for i in range(n):
-            tpl = extract_template(images_last[name], uv_last[i], size)
+            tpl = extract_template(images_last[name], uv_last[i], size, min_std=min_std)
             if tpl is None:
                 continue
             match = match_template(images_next[name], tpl, uv_guess[i], radius)
             corr[name][i] = match.score
-            if match.found and match.score >= options.min_correlation:
+            if (
+                match.found
+                and match.score >= options.min_correlation
+                and match.distinctness >= options.min_distinctness
+            ):
                 uv_new[c, i] = match.uv
     result_uv = {name: uv_new[c] for c, name in enumerate(names)}
 

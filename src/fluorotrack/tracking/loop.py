@@ -1,0 +1,560 @@
+"""The frame loop: predict, register, classify, write, frame after frame.
+
+For each frame ``k`` of the run, in tracking order (forwards, or backwards with
+``reverse``):
+
+1. **Prediction** of every bone's pose (recorded as ``predictor`` per bone):
+
+   - ``initial``: the first frame of the run, and any frame before the bone's first good
+     frame, starts from the trial's ``initial_pose`` (or the poses given to the run).
+   - ``template``: templates cut out of the bone's last good frame at its landmarks'
+     projections (:func:`~.predict.predict_by_templates`), searched around the
+     constant-velocity guess (in a window widened by the number of frames since the last
+     good one, at most :data:`MAX_SEARCH_SCALE` times); needs at least three consistent
+     matches.
+   - ``velocity``: constant velocity from the bone's last two good frames
+     (:func:`~.predict.constant_velocity`), scaled by the frame gap, so a failed frame is
+     bridged; the fall-back of ``template``.
+   - ``previous``: the last good pose, when only one good frame is known.
+
+2. **Registration** of all bones together from the predictions
+   (:class:`fluorotrack.registration.solve.FrameRegistrar`).
+3. **Status** per bone (:mod:`.status`): ``ok``, ``low-score`` or ``failed``.
+4. **Output** (:mod:`.output`): rows of ``poses.csv`` for the bones not failed, then one
+   line of ``frames.jsonl``, both flushed and fsynced.
+
+Landmarks are the trial's (``[bones.NAME] landmarks``) or chosen automatically
+(:func:`~.landmarks.select_landmarks`) in the bone's first good frame, and written into that
+frame's record. All state carried from frame to frame (last good poses, score history,
+landmarks) is read back from the output on ``resume``; templates are always re-cut from the
+stored images at the stored poses. A resumed run therefore computes exactly what an
+uninterrupted one does.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fluorotrack.errors import InputError
+from fluorotrack.imaging.edges import warp_trapezoid
+from fluorotrack.io.poses import PoseRow
+from fluorotrack.registration.solve import (
+    FrameRegistrar,
+    FrameResult,
+    RegistrationOptions,
+    registrar_from_trial,
+)
+from fluorotrack.tracking.landmarks import select_landmarks
+from fluorotrack.tracking.output import TrackOutput
+from fluorotrack.tracking.predict import (
+    TemplateOptions,
+    constant_velocity,
+    predict_by_templates,
+)
+from fluorotrack.tracking.status import FAILED, STATUSES, StatusRules, classify
+
+#: Predictor choices of a run (``[tracking] predictor`` or ``--predictor``).
+PREDICTORS = ("template", "velocity", "previous")
+
+#: Across failed frames the template search window grows with the gap, up to this factor.
+MAX_SEARCH_SCALE = 4
+
+#: Predictor names that appear per frame and bone in the output.
+PREDICTOR_LABELS = ("initial", "template", "velocity", "previous")
+
+
+@dataclass(frozen=True)
+class TrackingOptions:
+    """Settings of a tracking run (the trial's ``[tracking]`` table).
+
+    Attributes
+    ----------
+    predictor : str
+        ``"template"`` (templates, falling back to constant velocity), ``"velocity"``
+        (constant velocity only) or ``"previous"`` (each frame starts from the last result,
+        the paper's plain frame-by-frame registration).
+    n_landmarks : int
+        Landmarks picked per bone when the trial gives none.
+    template : TemplateOptions
+        Template sizes and thresholds (keys ``template_px``, ``search_px``,
+        ``min_correlation``, ``max_reprojection_px``, ``max_residual_mm``,
+        ``min_landmarks``).
+    status : StatusRules
+        Status thresholds (keys ``low_ratio``, ``fail_ratio``, ``min_score``,
+        ``max_translation_mm``, ``max_rotation_deg``, ``min_edge_pixels``).
+    """
+
+    predictor: str = "template"
+    n_landmarks: int = 8
+    template: TemplateOptions = field(default_factory=TemplateOptions)
+    status: StatusRules = field(default_factory=StatusRules)
+
+    def __post_init__(self) -> None:
+        if self.predictor not in PREDICTORS:
+            raise InputError(
+                f"[tracking] predictor: {self.predictor!r} is not one of {', '.join(PREDICTORS)}"
+            )
+        if self.n_landmarks < 3:
+            raise InputError(f"[tracking] n_landmarks: need at least 3, got {self.n_landmarks}")
+
+    @classmethod
+    def from_mapping(
+        cls, table: Mapping[str, Any] | None, *, source: str = "[tracking]"
+    ) -> TrackingOptions:
+        """Build options from a flat table (the trial's ``[tracking]``).
+
+        Parameters
+        ----------
+        table : mapping or None
+            Keys of this class, :class:`TemplateOptions` and :class:`StatusRules`.
+        source : str, optional
+            Named in error messages.
+
+        Returns
+        -------
+        TrackingOptions
+        """
+        table = dict(table or {})
+        own = {"predictor", "n_landmarks"}
+        tpl_keys = {f.name for f in fields(TemplateOptions)}
+        status_keys = {f.name for f in fields(StatusRules)}
+        unknown = sorted(set(table) - own - tpl_keys - status_keys)
+        if unknown:
+            raise InputError(f"{source}: unknown key(s) {', '.join(unknown)}")
+        try:
+            template = TemplateOptions(**{k: v for k, v in table.items() if k in tpl_keys})
+            status = StatusRules(**{k: v for k, v in table.items() if k in status_keys})
+            return cls(template=template, status=status,
+                       **{k: v for k, v in table.items() if k in own})
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{source}: {exc}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Flat plain-dict form (the keys of :meth:`from_mapping`)."""
+        return {"predictor": self.predictor, "n_landmarks": self.n_landmarks,
+                **asdict(self.template), **asdict(self.status)}
+
+
+def parse_frames(text: str | None, n_frames: int) -> tuple[int, int]:
+    """Parse a ``a:b`` frame range (Python slice rules, ``b`` excluded).
+
+    Parameters
+    ----------
+    text : str or None
+        ``"a:b"``, ``"a:"``, ``":b"`` or a single frame ``"a"``; None: every frame.
+    n_frames : int
+        Frames in the trial.
+
+    Returns
+    -------
+    (start, stop) : tuple of int
+        ``0 <= start < stop <= n_frames``.
+    """
+    if text is None:
+        start, stop = 0, n_frames
+    else:
+        parts = text.split(":")
+        try:
+            if len(parts) == 1:
+                start = int(parts[0])
+                stop = start + 1
+            elif len(parts) == 2:
+                start = int(parts[0]) if parts[0].strip() else 0
+                stop = int(parts[1]) if parts[1].strip() else n_frames
+            else:
+                raise ValueError
+        except ValueError:
+            raise InputError(f"--frames: {text!r} is not a range a:b") from None
+        if start < 0 or stop < 0:
+            raise InputError(f"--frames: {text!r}: frames are counted from 0, no negatives")
+    stop = min(stop, n_frames)
+    if start >= stop:
+        raise InputError(f"--frames: {text!r} selects no frame of the trial's {n_frames}")
+    return start, stop
+
+
+def frame_order(start: int, stop: int, *, reverse: bool = False) -> list[int]:
+    """Frames visited by a run over ``[start, stop)``: forwards, or backwards from ``stop - 1``."""
+    order = list(range(start, stop))
+    return order[::-1] if reverse else order
+
+
+@dataclass
+class _BoneState:
+    good: list[tuple[int, np.ndarray]] = field(default_factory=list)  # last two good frames
+    history: list[float] = field(default_factory=list)
+    landmarks: np.ndarray | None = None
+
+    def add_good(self, frame: int, tf: np.ndarray, score: float) -> None:
+        self.good = [*self.good[-1:], (frame, tf)]
+        self.history.append(float(score))
+
+
+@dataclass
+class TrackSummary:
+    """What a run did, for the ``--json`` summary.
+
+    Attributes
+    ----------
+    frames : int
+        Frames in the run.
+    done : int
+        Frames finished (resumed ones included).
+    resumed : int
+        Frames already complete when the run started.
+    status_counts : dict
+        Per bone, ``{status: count}``.
+    predictor_counts : dict
+        Per bone, ``{predictor: count}``.
+    failed_frames : dict
+        Per bone, frames whose status is ``failed``.
+    seconds_per_frame : float
+        Mean wall time per frame computed in this run (NaN when none was).
+    output : str
+        The output folder.
+    """
+
+    frames: int
+    done: int
+    resumed: int
+    status_counts: dict[str, dict[str, int]]
+    predictor_counts: dict[str, dict[str, int]]
+    failed_frames: dict[str, list[int]]
+    seconds_per_frame: float
+    output: str
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON form."""
+        return asdict(self)
+
+
+def _as_pose(tf: Any) -> np.ndarray:
+    out = np.array(tf, dtype=np.float64)
+    out[3] = [0.0, 0.0, 0.0, 1.0]
+    return out
+
+
+class Tracker:
+    """Tracks the bones of a trial through its frames.
+
+    Parameters
+    ----------
+    trial : Trial
+        A loaded trial (:func:`fluorotrack.io.trial.load_trial`).
+    options : TrackingOptions, optional
+        Default: the trial's ``[tracking]`` table.
+    registration : RegistrationOptions, optional
+        Default: the trial's ``[registration]`` table.
+    registrar : FrameRegistrar, optional
+        Use this registrar (its cameras and bones) instead of building one from the trial.
+    """
+
+    def __init__(
+        self,
+        trial: Any,
+        *,
+        options: TrackingOptions | None = None,
+        registration: RegistrationOptions | None = None,
+        registrar: FrameRegistrar | None = None,
+    ) -> None:
+        self.trial = trial
+        if options is None:
+            table = (trial.options or {}).get("tracking", {})
+            options = TrackingOptions.from_mapping(table, source=f"{trial.path}: [tracking]")
+        self.options = options
+        self.registrar = registrar or registrar_from_trial(trial, registration)
+        self.cameras = self.registrar.cameras
+        self.bones = self.registrar.bones
+        self.template_px = {n: options.template.template_size(c) for n, c in self.cameras.items()}
+        self._images: dict[int, dict[str, np.ndarray]] = {}
+
+    # -- images --------------------------------------------------------------------------
+    def raw_images(self, frame: int) -> dict[str, np.ndarray]:
+        """Return the frame's raw image per camera."""
+        return {c: self.trial.frames[c].read(frame) for c in self.cameras}
+
+    def corrected(self, frame: int, raw: Mapping[str, np.ndarray] | None = None
+                  ) -> dict[str, np.ndarray]:
+        """Return the frame's images in the cameras' pixel frame (trapezoid-corrected)."""
+        if frame in self._images:
+            return self._images[frame]
+        raw = raw if raw is not None else self.raw_images(frame)
+        out = {}
+        for c, img in raw.items():
+            settings = self.trial.camera_settings.get(c)
+            trapezoid = getattr(settings, "trapezoid", None)
+            out[c] = warp_trapezoid(img, trapezoid) if trapezoid is not None else np.asarray(img)
+        self._images[frame] = out
+        return out
+
+    def _keep_images(self, frames: set[int]) -> None:
+        for k in [k for k in self._images if k not in frames]:
+            del self._images[k]
+
+    # -- the loop ------------------------------------------------------------------------
+    def initial_poses(self, given: Mapping[str, np.ndarray] | None = None
+                      ) -> dict[str, np.ndarray]:
+        """Return the starting poses: ``given`` where present, else the trial's ``initial_pose``."""
+        out = {}
+        for name in self.bones:
+            if given is not None and name in given:
+                out[name] = _as_pose(given[name])
+                continue
+            spec = self.trial.bones.get(name)
+            pose = getattr(spec, "initial_pose", None)
+            if pose is None:
+                raise InputError(
+                    f"{self.trial.path}: bones.{name}.initial_pose is missing; tracking needs a "
+                    "starting pose for every bone"
+                )
+            out[name] = _as_pose(pose)
+        return out
+
+    def settings(self, order: Sequence[int], initial: Mapping[str, np.ndarray]) -> dict[str, Any]:
+        """Return the run's settings as stored in ``track.json`` (a resume must match them)."""
+        return {
+            "trial": str(Path(self.trial.path).resolve()),
+            "frames": [int(k) for k in order],
+            "bones": list(self.bones),
+            "cameras": list(self.cameras),
+            "tracking": self.options.to_dict(),
+            "registration": self.registrar.options.to_dict(),
+            "initial": {n: np.asarray(t).tolist() for n, t in initial.items()},
+        }
+
+    def run(
+        self,
+        out_dir: str | Path,
+        order: Sequence[int],
+        *,
+        resume: bool = False,
+        overwrite: bool = False,
+        initial: Mapping[str, np.ndarray] | None = None,
+        on_frame: Callable[[dict[str, Any]], None] | None = None,
+    ) -> TrackSummary:
+        """Track the frames ``order`` (in that order) into ``out_dir``.
+
+        Parameters
+        ----------
+        out_dir : path-like
+            Output folder (see :mod:`fluorotrack.tracking.output`).
+        order : sequence of int
+            Frames in tracking order (:func:`frame_order`).
+        resume : bool
+            Continue the run in ``out_dir`` after its last complete frame.
+        overwrite : bool
+            Replace a run already in ``out_dir``.
+        initial : mapping of str to (4, 4) array, optional
+            Starting poses of the first frame (default: the trial's ``initial_pose``).
+        on_frame : callable, optional
+            Called with each frame's record once it is written (also once per frame that
+            a resume finds complete, with ``"resumed": True``).
+
+        Returns
+        -------
+        TrackSummary
+        """
+        order = [int(k) for k in order]
+        bad = [k for k in order if not 0 <= k < self.trial.n_frames]
+        if bad:
+            raise InputError(f"frames {bad[:3]}: the trial has frames 0..{self.trial.n_frames - 1}")
+        start_poses = self.initial_poses(initial)
+        state = {n: _BoneState() for n in self.bones}
+        given = {n: np.asarray(s.landmarks, dtype=np.float64).reshape(-1, 3)
+                 for n, s in self.trial.bones.items()
+                 if n in self.bones and getattr(s, "landmarks", None) is not None}
+        for n, lm in given.items():
+            state[n].landmarks = lm
+        seconds: list[float] = []
+        records: list[dict[str, Any]] = []
+        with TrackOutput(out_dir, self.settings(order, start_poses), resume=resume,
+                         overwrite=overwrite) as out:
+            poses_done = out.state.poses()
+            for i, rec in enumerate(out.state.records):
+                if rec["frame"] != order[i]:
+                    raise InputError(f"{out.frames_path}: frame {rec['frame']} out of order")
+                self._replay(state, rec, poses_done)
+                records.append(rec)
+                if on_frame is not None:
+                    on_frame({**rec, "resumed": True})
+            resumed = len(records)
+            for k in order[resumed:]:
+                t0 = time.perf_counter()
+                rows, rec = self._track_frame(k, state, start_poses, is_first=not records)
+                rec["seconds_total"] = time.perf_counter() - t0
+                out.append(rows, rec)
+                seconds.append(rec["seconds_total"])
+                records.append(rec)
+                if on_frame is not None:
+                    on_frame(rec)
+        return self._summary(order, records, resumed, seconds, out_dir)
+
+    def _replay(self, state: dict[str, _BoneState], rec: dict[str, Any],
+                poses: Mapping[tuple[int, str], np.ndarray]) -> None:
+        frame = int(rec["frame"])
+        for name, lm in (rec.get("landmarks") or {}).items():
+            state[name].landmarks = np.asarray(lm, dtype=np.float64).reshape(-1, 3)
+        for name, status in rec["status"].items():
+            if status != FAILED:
+                state[name].add_good(frame, poses[(frame, name)], rec["score"][name])
+
+    def _predict(self, k: int, name: str, st: _BoneState, start: np.ndarray,
+                 images_k: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, dict[str, Any]]:
+        if not st.good:
+            return start, "initial", {}
+        f_last, tf_last = st.good[-1]
+        centre = self.bones[name].centroid
+        if len(st.good) == 2:
+            f_before, tf_before = st.good[0]
+            guess = constant_velocity(tf_before, f_before, tf_last, f_last, k, centre)
+            fallback = "velocity"
+        else:
+            guess, fallback = tf_last, "previous"
+        if self.options.predictor == "previous":
+            return tf_last, "previous", {}
+        if self.options.predictor == "velocity" or st.landmarks is None:
+            return guess, fallback, {}
+        pred = predict_by_templates(
+            self.cameras, st.landmarks, tf_last, self.corrected(f_last), images_k,
+            tf_guess=guess, options=self.options.template,
+            search_scale=min(abs(k - f_last), MAX_SEARCH_SCALE),
+        )
+        info = {"matched": pred.n_matched, "landmarks": pred.n_landmarks,
+                "from_frame": f_last}
+        if pred.tf_world_bone is None:
+            info["reason"] = pred.reason
+            return guess, fallback, info
+        info["rms_mm"] = pred.rms_mm
+        return pred.tf_world_bone, "template", info
+
+    def _track_frame(self, k: int, state: dict[str, _BoneState],
+                     start: Mapping[str, np.ndarray], *, is_first: bool
+                     ) -> tuple[list[PoseRow], dict[str, Any]]:
+        raw = self.raw_images(k)
+        images_k = self.corrected(k, raw)
+        predicted, predictor, pred_info = {}, {}, {}
+        for name, st in state.items():
+            predicted[name], predictor[name], pred_info[name] = self._predict(
+                k, name, st, start[name], images_k
+            )
+        prepared = self.registrar.prepare(raw, frame=k)
+        edge_pixels = {c: int(np.count_nonzero(e)) for c, e in prepared.edges.items()}
+        result: FrameResult = self.registrar.register(prepared, predicted, frame=k)
+        status, reason, rows = {}, {}, []
+        new_landmarks: dict[str, list[list[float]]] = {}
+        for name, st in state.items():
+            tf = _as_pose(result.poses[name]) if name in result.poses else None
+            score = float(result.scores.get(name, float("nan")))
+            verdict = classify(
+                score, tf, centre_model=self.bones[name].centroid, history=st.history,
+                last_good=(st.good[-1][1], st.good[-1][0]) if st.good else None,
+                frame=k, edge_pixels=list(edge_pixels.values()), rules=self.options.status,
+            )
+            status[name] = verdict.status
+            if verdict.reason:
+                reason[name] = verdict.reason
+            if verdict.status == FAILED:
+                continue
+            assert tf is not None
+            rows.append(PoseRow(k, name, tf, {"score": score, "status": verdict.status,
+                                              "predictor": predictor[name]}))
+        # Landmarks are chosen in a bone's first good frame, at the registered poses.
+        good_now = {n: r.tf_world_bone for n, r in ((r.bone, r) for r in rows)}
+        for name, st in state.items():
+            if st.landmarks is None and name in good_now and self.options.predictor == "template":
+                others = {o: (self.bones[o], t) for o, t in good_now.items() if o != name}
+                lm = select_landmarks(
+                    self.bones[name], good_now[name], self.cameras, images_k, self.template_px,
+                    others=others, n_landmarks=self.options.n_landmarks,
+                )
+                new_landmarks[name] = lm.tolist()
+        rec: dict[str, Any] = {
+            "frame": int(k),
+            "status": status,
+            "score": {n: float(result.scores.get(n, float("nan"))) for n in state},
+            "predictor": predictor,
+            "prediction": {n: v for n, v in pred_info.items() if v},
+            "reason": reason,
+            "edge_pixels": edge_pixels,
+            "registration": {key: v for key, v in result.to_json().items()
+                             if key not in ("frame", "poses", "scores", "status")},
+        }
+        if new_landmarks:
+            rec["landmarks"] = new_landmarks
+        if is_first:
+            rec["first"] = True
+        self._replay(state, rec, {(k, r.bone): r.tf_world_bone for r in rows})
+        keep = {st.good[-1][0] for st in state.values() if st.good} | {k}
+        self._keep_images(keep)
+        return rows, rec
+
+    def _summary(self, order: Sequence[int], records: Sequence[dict[str, Any]], resumed: int,
+                 seconds: Sequence[float], out_dir: str | Path) -> TrackSummary:
+        status_counts = {n: dict.fromkeys(STATUSES, 0) for n in self.bones}
+        predictor_counts = {n: dict.fromkeys(PREDICTOR_LABELS, 0) for n in self.bones}
+        failed: dict[str, list[int]] = {n: [] for n in self.bones}
+        for rec in records:
+            for n, s in rec["status"].items():
+                status_counts[n][s] += 1
+                predictor_counts[n][rec["predictor"][n]] += 1
+                if s == FAILED:
+                    failed[n].append(int(rec["frame"]))
+        return TrackSummary(
+            frames=len(order), done=len(records), resumed=resumed,
+            status_counts=status_counts, predictor_counts=predictor_counts,
+            failed_frames=failed,
+            seconds_per_frame=float(np.mean(seconds)) if seconds else float("nan"),
+            output=str(out_dir),
+        )
+
+
+def track_trial(
+    trial: Any,
+    out_dir: str | Path,
+    *,
+    frames: tuple[int, int] | None = None,
+    reverse: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+    options: TrackingOptions | None = None,
+    registration: RegistrationOptions | None = None,
+    initial: Mapping[str, np.ndarray] | None = None,
+    on_frame: Callable[[dict[str, Any]], None] | None = None,
+) -> TrackSummary:
+    """Track a trial's bones through ``frames`` into ``out_dir`` (see :class:`Tracker`).
+
+    Parameters
+    ----------
+    trial : Trial
+        A loaded trial.
+    out_dir : path-like
+        Output folder.
+    frames : (start, stop), optional
+        Frame range, ``stop`` excluded (default: all).
+    reverse : bool
+        Track backwards, from ``stop - 1`` down to ``start``.
+    resume, overwrite : bool
+        See :meth:`Tracker.run`.
+    options : TrackingOptions, optional
+        Default: the trial's ``[tracking]`` table.
+    registration : RegistrationOptions, optional
+        Default: the trial's ``[registration]`` table.
+    initial : mapping of str to (4, 4) array, optional
+        Starting poses of the first tracked frame (default: the trial's ``initial_pose``).
+    on_frame : callable, optional
+        Called with each frame's record.
+
+    Returns
+    -------
+    TrackSummary
+    """
+    start, stop = frames if frames is not None else (0, trial.n_frames)
+    tracker = Tracker(trial, options=options, registration=registration)
+    return tracker.run(out_dir, frame_order(start, stop, reverse=reverse), resume=resume,
+                       overwrite=overwrite, initial=initial, on_frame=on_frame)
