@@ -130,3 +130,16 @@ def test_convert_errors(capsys, tmp_path, argv, fragment):
     code, _, err = run(capsys, *argv)
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and fragment in err, err
+
+
+def test_trapezoid_is_kept_in_toml_and_noted_elsewhere(capsys, tmp_path):
+    P = load_trial(TINY).cameras["cam1"].P.tolist()
+    H = [[1.0, 0.01, -2.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]]
+    (tmp_path / "c.toml").write_text(
+        f"[cameras.a]\nprojection = {P}\ntrapezoid = {H}\nwidth = 80\nheight = 64\n"
+    )
+    code, summary, _ = run(capsys, tmp_path / "c.toml", tmp_path / "d.toml")
+    assert code == 0 and "notes" not in summary
+    assert "trapezoid" in (tmp_path / "d.toml").read_text()
+    code, summary, _ = run(capsys, tmp_path / "c.toml", tmp_path / "dlt.csv")
+    assert code == 0 and "trapezoid not stored in xmalab-dlt" in summary["notes"][0]

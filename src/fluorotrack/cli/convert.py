@@ -286,7 +286,7 @@ def _sizes(args: argparse.Namespace, count: int) -> list[tuple[int | None, int |
 Cam = tuple[np.ndarray, int | None, int | None]
 
 
-def _read_cameras_toml(path: Path) -> dict[str, Cam]:
+def _read_cameras_toml(path: Path, trapezoids: dict[str, np.ndarray]) -> dict[str, Cam]:
     import tomllib
 
     from fluorotrack.io.trial import TRIAL_FORMAT, load_trial
@@ -299,6 +299,9 @@ def _read_cameras_toml(path: Path) -> dict[str, Cam]:
         raise InputError(f"{path}: invalid TOML: {exc}") from None
     if doc.get("format") == TRIAL_FORMAT:
         trial = load_trial(path)
+        for n, settings in trial.camera_settings.items():
+            if settings.trapezoid is not None:
+                trapezoids[n] = settings.trapezoid
         return {n: (np.array(c.P), c.width, c.height) for n, c in trial.cameras.items()}
     cams = doc.get("cameras")
     if not isinstance(cams, dict) or not cams:
@@ -317,17 +320,24 @@ def _read_cameras_toml(path: Path) -> dict[str, Cam]:
                 raise InputError(f"{path}: [cameras.{name}] {key}: must be a positive integer")
             size.append(value)
         out[name] = (P, size[0], size[1])
+        if "trapezoid" in table:
+            H = np.array(table["trapezoid"], dtype=float)
+            if H.shape != (3, 3) or not np.all(np.isfinite(H)):
+                raise InputError(f"{path}: [cameras.{name}] trapezoid: must be a finite 3x3 array")
+            trapezoids[name] = H
     return out
 
 
-def _read_cameras(args: argparse.Namespace, fmt: str) -> dict[str, Cam]:
+def _read_cameras(
+    args: argparse.Namespace, fmt: str, trapezoids: dict[str, np.ndarray]
+) -> dict[str, Cam]:
     from fluorotrack.io.mayacam import read_mayacam
     from fluorotrack.io.xmalab import read_dlt_csv
 
     if fmt == "cameras-toml":
         cams: dict[str, Cam] = {}
         for path in args.inputs:
-            cams.update(_read_cameras_toml(path))
+            cams.update(_read_cameras_toml(path, trapezoids))
         sizes = _sizes(args, len(cams)) if (args.image_size or args.image_height) else None
         if sizes is not None:
             cams = {
@@ -355,7 +365,11 @@ def _read_cameras(args: argparse.Namespace, fmt: str) -> dict[str, Cam]:
 
 
 def _write_cameras(
-    args: argparse.Namespace, fmt: str, cams: dict[str, Cam], src_fmt: str
+    args: argparse.Namespace,
+    fmt: str,
+    cams: dict[str, Cam],
+    src_fmt: str,
+    trapezoids: dict[str, np.ndarray],
 ) -> list[Path]:
     from fluorotrack.geometry.camera import Camera
     from fluorotrack.io.mayacam import write_mayacam
@@ -374,6 +388,8 @@ def _write_cameras(
                 table["width"] = int(w)
             if h is not None:
                 table["height"] = int(h)
+            if name in trapezoids:
+                table["trapezoid"] = trapezoids[name].tolist()
             doc["cameras"][name] = table
         args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(dumps_toml(doc), encoding="utf-8")
@@ -417,9 +433,19 @@ def run(args: argparse.Namespace) -> int:
         written = _write_poses(args, dst, poses, src)
         summary["bones"] = {name: len(frames) for name, frames in poses.items()}
     else:
-        cams = _read_cameras(args, src)
-        written = _write_cameras(args, dst, cams, src)
+        trapezoids: dict[str, np.ndarray] = {}
+        cams = _read_cameras(args, src, trapezoids)
+        written = _write_cameras(args, dst, cams, src, trapezoids)
         summary["cameras"] = list(cams)
+        dropped = [n for n in trapezoids if n in cams] if dst != "cameras-toml" else []
+        if dropped:
+            summary["notes"] = [
+                f"camera {n}: trapezoid not stored in {dst}; the projection applies to "
+                "trapezoid-corrected images"
+                for n in dropped
+            ]
+            for note in summary["notes"]:
+                info(note)
     summary["outputs"] = [str(p) for p in written]
     if args.json:
         emit_json(summary)
