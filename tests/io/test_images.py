@@ -17,6 +17,7 @@ def ramp(k: int, dtype=np.uint16) -> np.ndarray:
 def test_folder_of_tiffs_natural_order(tmp_path: Path):
     for k in (1, 2, 10):
         write_tiff16(tmp_path / f"frame{k}.tif", ramp(k))
+    (tmp_path / "._frame1.tif").write_bytes(b"macOS resource fork")  # hidden: ignored
     frames = open_frames(tmp_path)
     assert frames.n_frames == len(frames) == 3
     assert frames.shape == (12, 17)

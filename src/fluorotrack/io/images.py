@@ -332,7 +332,11 @@ def open_frames(path: str | os.PathLike[str]) -> FrameSource:
     """
     path = Path(path)
     if path.is_dir():
-        files = [p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+        files = [
+            p
+            for p in path.iterdir()
+            if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")
+        ]
         if not files:
             raise InputError(f"{path}: folder has no images ({', '.join(IMAGE_SUFFIXES)})")
         suffixes = {p.suffix.lower().replace(".tiff", ".tif") for p in files}
