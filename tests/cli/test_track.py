@@ -1,0 +1,115 @@
+"""``fluorotrack track``: the command line, and a run killed with SIGKILL then resumed."""
+
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fluorotrack.cli import main
+from fluorotrack.io.poses import read_poses_csv
+
+N = 12
+HELPERS = Path(__file__).parents[1] / "tracking" / "synthetic_trial.py"
+
+
+def _helpers():
+    spec = importlib.util.spec_from_file_location("tracking_synthetic_trial", HELPERS)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def trial_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("track-trial")
+    _helpers().write_synthetic_trial(folder, N, registration={"steps": [1.0, 0.25]})
+    return folder
+
+
+def _command(*args):
+    code = "import sys; from fluorotrack.cli import main; sys.exit(main(sys.argv[1:]))"
+    return [sys.executable, "-c", code, "track", *map(str, args)]
+
+
+def _poses(out):
+    return {(r.frame, r.bone): r.tf_world_bone for r in read_poses_csv(out / "poses.csv")}
+
+
+def _lines(path):
+    return path.read_text().count("\n") if path.exists() else 0
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(trial_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("track-full")
+    done = subprocess.run(_command(trial_dir, "-o", out, "--json"), capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return out, json.loads(done.stdout)
+
+
+def test_json_summary(uninterrupted):
+    out, summary = uninterrupted
+    assert summary["frames"] == N and summary["done"] == N and summary["resumed"] == 0
+    assert summary["status_counts"]["E"]["ok"] == N
+    assert summary["predictor_counts"]["E"]["template"] >= N - 3
+    assert summary["seconds_per_frame"] > 0
+    assert (out / "track.json").exists() and _lines(out / "frames.jsonl") == N
+
+
+def test_kill_9_then_resume_gives_identical_poses(trial_dir, uninterrupted, tmp_path):
+    full, _ = uninterrupted
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_command(trial_dir, "-o", out), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while _lines(out / "frames.jsonl") < N // 3 and proc.poll() is None:
+        assert time.monotonic() < deadline, "the run did not reach a third of the frames"
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    killed_at = _lines(out / "frames.jsonl")
+    assert N // 3 <= killed_at < N
+    done = subprocess.run(_command(trial_dir, "-o", out, "--resume", "--json"),
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["resumed"] >= N // 3 and summary["done"] == N
+    a, b = _poses(full), _poses(out)
+    assert sorted(a) == sorted(b) == [(k, "E") for k in range(N)]
+    for key in a:
+        np.testing.assert_array_equal(b[key], a[key])
+
+
+def test_input_errors_exit_2(trial_dir, uninterrupted, tmp_path, capsys):
+    full, _ = uninterrupted
+    assert main(["track", str(trial_dir), "-o", str(full)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main(["track", str(trial_dir), "-o", str(tmp_path), "--frames", "5:2"]) == 2
+    assert "--frames" in capsys.readouterr().err
+    assert main(["track", str(tmp_path / "nowhere"), "-o", str(tmp_path)]) == 2
+    assert main(["track", str(trial_dir), "-o", str(full), "--resume", "--frames", "0:4"]) == 2
+    assert "other settings" in capsys.readouterr().err
+
+
+def test_no_template_and_initial_poses(trial_dir, uninterrupted, tmp_path, capsys):
+    full, _ = uninterrupted
+    code = main(["track", str(trial_dir), "-o", str(tmp_path), "--frames", "6:9", "--reverse",
+                 "--initial", str(full / "poses.csv"), "--no-template", "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["predictor_counts"]["E"]["template"] == 0
+    assert summary["done"] == 3
+    rows = read_poses_csv(tmp_path / "poses.csv")
+    assert [r.frame for r in rows] == [8, 7, 6]
+    assert main(["track", str(trial_dir), "-o", str(tmp_path / "x"), "--initial",
+                 str(tmp_path / "poses.csv")]) == 2
+    assert "no pose of E in frame 0" in capsys.readouterr().err
