@@ -51,10 +51,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except FluorotrackError as exc:
         message = " ".join(str(exc).split())
-        print(f"fluorotrack {args.command}: error: {message}", file=sys.stderr)
+        sys.stderr.write(f"fluorotrack {args.command}: error: {message}\n")
         return 2
     except KeyboardInterrupt:
-        print(f"fluorotrack {args.command}: interrupted", file=sys.stderr)
+        sys.stderr.write(f"fluorotrack {args.command}: interrupted\n")
         return 130
 
 
