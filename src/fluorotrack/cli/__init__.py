@@ -16,7 +16,9 @@ from fluorotrack import __version__
 from fluorotrack.errors import FluorotrackError
 
 #: Modules (in ``fluorotrack.cli``) of the commands shown by ``--help``, in tour order.
-COMMANDS: tuple[str, ...] = ("info", "convert", "simulate", "track", "evaluate", "report")
+COMMANDS: tuple[str, ...] = (
+    "info", "convert", "simulate", "register", "track", "evaluate", "report", "demo",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

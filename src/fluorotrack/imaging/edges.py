@@ -15,9 +15,12 @@ are used as they are unless a window is given.
 
 Edge image
 ----------
-:func:`edge_image` applies a Gaussian filter (``sigma`` px), OpenCV's Canny detector
-(hysteresis thresholds ``low``/``high`` on the 8-bit scale, 3x3 Sobel, L1 gradient
-magnitude as in OpenCV's default), and removes connected edge segments (8-connected
+:func:`edge_image` windows the frame to the 0..255 scale *without rounding*
+(:func:`to_8bit_float`), applies a Gaussian filter (``sigma`` px), takes 3x3 Sobel
+gradients and runs OpenCV's Canny detector on them (hysteresis thresholds ``low``/``high``
+on the 8-bit scale, L1 gradient magnitude as in OpenCV's default; for an 8-bit frame this
+is ``cv2.Canny`` of the blurred frame, for a 16-bit frame weak edges are not lost to
+8-bit rounding), and removes connected edge segments (8-connected
 components) with fewer than ``min_length`` pixels. The paper keeps segments of at least
 10 px at a detector width of 2688 px; :func:`scaled_length` scales such a length to
 another width.
@@ -96,17 +99,61 @@ def to_8bit(
     if window is None and image.dtype == np.uint8:
         return image
     data = image.astype(np.float32, copy=False)
-    if window is None:
-        finite = data[np.isfinite(data)]
-        if finite.size == 0:
-            return np.zeros(image.shape, dtype=np.uint8)
-        lo, hi = (float(p) for p in np.percentile(finite, percentiles))
-    else:
-        lo, hi = float(window[0]), float(window[1])
+    lo, hi = _window(data, window, percentiles)
     if not hi > lo:
         return np.zeros(image.shape, dtype=np.uint8)
     scaled = (np.nan_to_num(data, nan=lo) - lo) * (255.0 / (hi - lo))
     return np.clip(np.rint(scaled), 0, 255).astype(np.uint8)
+
+
+def to_8bit_float(
+    image: np.ndarray,
+    window: tuple[float, float] | None = None,
+    *,
+    percentiles: tuple[float, float] = (0.5, 99.5),
+) -> np.ndarray:
+    """Window a grayscale image linearly to the 0..255 scale, as float32 (not rounded).
+
+    Same window as :func:`to_8bit` (a ``uint8`` image without a window is only
+    converted); used by :func:`edge_image` so that weak edges survive the windowing.
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Grayscale frame.
+    window : (lo, hi), optional
+        Intensities mapped to 0 and 255 (default: the ``percentiles``).
+    percentiles : (float, float), optional
+        Percentiles that define the default window.
+
+    Returns
+    -------
+    (H, W) array of float32
+        Values in [0, 255].
+    """
+    image = np.asarray(image)
+    if image.ndim != 2:
+        raise InputError(f"image: expected a 2D grayscale array, got shape {image.shape}")
+    data = image.astype(np.float32)
+    if window is None and image.dtype == np.uint8:
+        return data
+    lo, hi = _window(data, window, percentiles)
+    if not hi > lo:
+        return np.zeros(image.shape, dtype=np.float32)
+    scaled = (np.nan_to_num(data, nan=lo) - lo) * np.float32(255.0 / (hi - lo))
+    return np.clip(scaled, 0.0, 255.0).astype(np.float32)
+
+
+def _window(
+    data: np.ndarray, window: tuple[float, float] | None, percentiles: tuple[float, float]
+) -> tuple[float, float]:
+    if window is not None:
+        return float(window[0]), float(window[1])
+    finite = data[np.isfinite(data)]
+    if finite.size == 0:
+        return 0.0, 0.0
+    lo, hi = (float(p) for p in np.percentile(finite, percentiles))
+    return lo, hi
 
 
 def remove_short_segments(edges: np.ndarray, min_length: float) -> np.ndarray:
@@ -193,10 +240,44 @@ def edge_image(
     """
     if not (0 <= low <= high):
         raise InputError(f"canny thresholds: need 0 <= low <= high, got {low}, {high}")
-    img8 = to_8bit(image, window)
+    work = to_8bit_float(image, window)
     if sigma > 0:
-        img8 = cv2.GaussianBlur(img8, (0, 0), sigmaX=float(sigma), sigmaY=float(sigma))
-    edges = cv2.Canny(img8, float(low), float(high))
+        work = cv2.GaussianBlur(work, (0, 0), sigmaX=float(sigma), sigmaY=float(sigma))
+    # Canny on the float image's Sobel gradients (the 8-bit scale, not re-quantised): the
+    # same thresholds as cv2.Canny on an 8-bit image, without losing weak edges to rounding
+    dx = np.rint(cv2.Sobel(work, cv2.CV_32F, 1, 0, ksize=3)).astype(np.int16)
+    dy = np.rint(cv2.Sobel(work, cv2.CV_32F, 0, 1, ksize=3)).astype(np.int16)
+    edges = cv2.Canny(dx, dy, float(low), float(high))
     if min_length is None:
-        min_length = scaled_length(PAPER_MIN_EDGE_PX, img8.shape[1])
+        min_length = scaled_length(PAPER_MIN_EDGE_PX, work.shape[1])
     return remove_short_segments(edges, min_length)
+
+
+def gradient_magnitude(
+    image: np.ndarray,
+    *,
+    sigma: float = DEFAULT_SIGMA,
+    window: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Gradient magnitude of a frame on the 8-bit scale (window, Gaussian, 3x3 Sobel).
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Grayscale frame.
+    sigma : float, optional
+        Gaussian standard deviation in px (0 disables it).
+    window : (lo, hi), optional
+        Windowing (see :func:`to_8bit`).
+
+    Returns
+    -------
+    (H, W) array of float32
+        ``hypot(Sobel_x, Sobel_y)`` of the windowed, blurred frame.
+    """
+    work = to_8bit_float(image, window)
+    if sigma > 0:
+        work = cv2.GaussianBlur(work, (0, 0), sigmaX=float(sigma), sigmaY=float(sigma))
+    gx = cv2.Sobel(work, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(work, cv2.CV_32F, 0, 1, ksize=3)
+    return cv2.magnitude(gx, gy)

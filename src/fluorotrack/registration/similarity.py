@@ -22,6 +22,11 @@ Each camera term lies in [0, 1], so ``S_i`` lies in [0, number of cameras].
 With ``edge_sigma > 0`` the edge image is blurred by a Gaussian of that many pixels
 before the products (the "gaussian" mode: a smoother score with a wider basin); 0 is the
 paper's binary ``F``.
+
+With ``binarize=False`` the images are used as weights (e.g. the gradient magnitude of
+the frame, the "gradient" mode) and with ``zero_mean=True`` both ``F`` and ``V'`` have
+their mean over the ROI removed, so that each camera term is the Pearson correlation
+coefficient of the two images over the ROI (in [-1, 1]).
 """
 
 from __future__ import annotations
@@ -84,6 +89,10 @@ class EdgeSimilarity:
     ramp : bool, optional
         ``V'`` falls off linearly across the dilated band (see
         :func:`~fluorotrack.registration.contours.render_virtual_edges`).
+    binarize : bool, optional
+        Use ``F > 0`` (the paper); ``False`` uses the image values as weights.
+    zero_mean : bool, optional
+        Correlate ``F`` and ``V'`` after removing their means over the ROI.
     """
 
     def __init__(
@@ -100,6 +109,8 @@ class EdgeSimilarity:
         edge_sigma: float = 0.0,
         antialias: bool = True,
         ramp: bool = False,
+        binarize: bool = True,
+        zero_mean: bool = False,
     ) -> None:
         self.bones = list(bones)
         self.camera_names = list(cameras)
@@ -107,6 +118,7 @@ class EdgeSimilarity:
         self.dilations = int(dilations)
         self.antialias = bool(antialias)
         self.ramp = bool(ramp)
+        self.zero_mean = bool(zero_mean)
         self._P = {c: np.asarray(cameras[c].P, dtype=np.float64) for c in self.camera_names}
         self._source = {c: np.asarray(cameras[c].source_position) for c in self.camera_names}
         self.views: list[dict[str, _View]] = []
@@ -120,9 +132,12 @@ class EdgeSimilarity:
                 )
                 if roi is None:
                     continue
-                f = (np.asarray(edge_images[c])[roi.slices] > 0).astype(np.float32)
+                f = np.asarray(edge_images[c])[roi.slices]
+                f = (f > 0).astype(np.float32) if binarize else f.astype(np.float32)
                 if edge_sigma > 0:
                     f = cv2.GaussianBlur(f, (0, 0), sigmaX=edge_sigma, sigmaY=edge_sigma)
+                if self.zero_mean:
+                    f = f - np.float32(f.mean())
                 f = np.ascontiguousarray(f)
                 per_cam[c] = _View(roi=roi, edges=f, ff=float(np.dot(f.ravel(), f.ravel())))
             self.views.append(per_cam)
@@ -132,7 +147,7 @@ class EdgeSimilarity:
         return {c: v.roi for c, v in self.views[bone_index].items()}
 
     def camera_scores(self, bone_index: int, tf_world_bone: np.ndarray) -> dict[str, float]:
-        """Return the per-camera terms of Eq. (1) (each in [0, 1])."""
+        """Return the per-camera terms of Eq. (1) (each in [0, 1]; [-1, 1] if zero-mean)."""
         bone = self.bones[bone_index]
         out: dict[str, float] = {}
         for c, view in self.views[bone_index].items():
@@ -147,6 +162,8 @@ class EdgeSimilarity:
                 ramp=self.ramp,
             ).ravel().astype(np.float32)
             vv = float(np.dot(v, v))
+            if self.zero_mean:
+                vv -= float(v.sum()) ** 2 / v.size
             if vv <= 0:
                 out[c] = 0.0
                 continue

@@ -48,6 +48,7 @@ from fluorotrack.imaging.edges import (
     PAPER_MIN_CONTOUR_PX,
     PAPER_MIN_EDGE_PX,
     edge_image,
+    gradient_magnitude,
     scaled_length,
     warp_trapezoid,
 )
@@ -56,8 +57,9 @@ from fluorotrack.registration.optimizer import fd_bfgs
 from fluorotrack.registration.penalty import PenetrationPenalty
 from fluorotrack.registration.similarity import EdgeSimilarity
 
-#: Similarity modes: the paper's binary edge image, or a Gaussian-weighted one.
-SIMILARITY_MODES = ("paper", "gaussian")
+#: Similarity modes: the paper's binary edge image ``F``; ``F`` blurred by a Gaussian;
+#: the gradient magnitude of the frame correlated (zero-mean) with ``V'``.
+SIMILARITY_MODES = ("paper", "gaussian", "gradient")
 
 
 @dataclass
@@ -80,7 +82,10 @@ class RegistrationOptions:
     max_step : float
         Largest move of one bone in one iteration, mm.
     similarity : str
-        ``"paper"`` (binary ``F``) or ``"gaussian"`` (``F`` blurred by ``edge_sigma``).
+        ``"paper"`` (binary Canny ``F``, Eq. 1), ``"gaussian"`` (``F`` blurred by
+        ``edge_sigma``) or ``"gradient"`` (``F`` = gradient magnitude of the frame after
+        the Gaussian filter, no Canny; each camera term the Pearson correlation of ``F``
+        and ``V'`` over the ROI).
     edge_sigma : float
         Blur (px) of ``F`` in the ``"gaussian"`` mode.
     canny_low, canny_high : float
@@ -89,7 +94,9 @@ class RegistrationOptions:
         Gaussian filter (px) before Canny.
     min_edge_px, min_contour_px : float or None
         Shortest edge segment kept in ``F`` and shortest contour chain drawn in ``V``;
-        ``None``: the paper's 10 px and 100 px scaled to the image width.
+        ``None``: the paper's 10 px and 100 px scaled to the image width (in the
+        ``"gradient"`` mode, contour chains are not filtered by default: chains that
+        appear and vanish with the pose make the score jump).
     dilations : int
         3x3 dilations of ``V`` (paper: 2).
     dilation_profile : str
@@ -266,12 +273,15 @@ class PreparedFrame:
     ----------
     edges : dict of str to (H, W) uint8 array
         ``F`` per camera (255 on edges).
+    gradients : dict of str to (H, W) float32 array or None
+        Gradient magnitude per camera (the ``"gradient"`` similarity), else None.
     frame : int or None
         Frame index, when given to :meth:`FrameRegistrar.prepare`.
     """
 
     edges: dict[str, np.ndarray]
     frame: int | None = None
+    gradients: dict[str, np.ndarray] | None = None
 
 
 def _setting(settings: Any, key: str) -> Any:
@@ -332,8 +342,7 @@ class FrameRegistrar:
         high = self.options.canny_high if high is None else float(high)
         return low, high
 
-    def edge_image(self, cam: str, image: np.ndarray) -> np.ndarray:
-        """Edge image ``F`` of one camera's raw frame (trapezoid, Gaussian, Canny, filter)."""
+    def _checked(self, cam: str, image: np.ndarray) -> np.ndarray:
         camera = self.cameras[cam]
         image = np.asarray(image)
         if image.ndim != 2:
@@ -346,6 +355,16 @@ class FrameRegistrar:
         trapezoid = _setting(self.settings.get(cam), "trapezoid")
         if trapezoid is not None:
             image = warp_trapezoid(image, trapezoid)
+        return image
+
+    def gradient_image(self, cam: str, image: np.ndarray) -> np.ndarray:
+        """Gradient magnitude of a frame (trapezoid, 0..255 window, Gaussian, Sobel)."""
+        return gradient_magnitude(self._checked(cam, image), sigma=self.options.gaussian_sigma)
+
+    def edge_image(self, cam: str, image: np.ndarray) -> np.ndarray:
+        """Edge image ``F`` of one camera's raw frame (trapezoid, Gaussian, Canny, filter)."""
+        camera = self.cameras[cam]
+        image = self._checked(cam, image)
         low, high = self._thresholds(cam)
         min_edge = self.options.min_edge_px
         if min_edge is None:
@@ -374,8 +393,12 @@ class FrameRegistrar:
         missing = [c for c in self.cameras if c not in images]
         if missing:
             raise InputError(f"images: no image for camera(s) {', '.join(missing)}")
+        gradients = None
+        if self.options.similarity == "gradient":
+            gradients = {c: self.gradient_image(c, images[c]) for c in self.cameras}
         prepared = PreparedFrame(
-            edges={c: self.edge_image(c, images[c]) for c in self.cameras}, frame=frame
+            edges={c: self.edge_image(c, images[c]) for c in self.cameras}, frame=frame,
+            gradients=gradients,
         )
         if frame is not None:
             if len(self._cache) >= 4:
@@ -386,18 +409,25 @@ class FrameRegistrar:
     def _min_contour(self) -> float:
         if self.options.min_contour_px is not None:
             return float(self.options.min_contour_px)
+        if self.options.similarity == "gradient":
+            return 0.0
         width = max(c.width for c in self.cameras.values())
         return scaled_length(PAPER_MIN_CONTOUR_PX, width)
 
     def similarity(self, prepared: PreparedFrame, initial: list[np.ndarray]) -> EdgeSimilarity:
         """Return the Eq. (1) term for this frame, its ROIs fixed by the initial poses."""
         opt = self.options
+        gradient = opt.similarity == "gradient"
+        if gradient and prepared.gradients is None:
+            raise InputError("prepared frame: no gradient images (prepared in another mode)")
         return EdgeSimilarity(
-            prepared.edges, self.cameras, list(self.bones.values()), initial,
+            prepared.gradients if gradient else prepared.edges,
+            self.cameras, list(self.bones.values()), initial,
             min_contour_px=self._min_contour(), dilations=opt.dilations,
             roi_margin_px=opt.roi_margin_px, roi_margin_frac=opt.roi_margin_frac,
             edge_sigma=opt.edge_sigma if opt.similarity == "gaussian" else 0.0,
             antialias=opt.antialias, ramp=opt.dilation_profile == "ramp",
+            binarize=not gradient, zero_mean=gradient,
         )
 
     def _pairs(self, sim: EdgeSimilarity, initial: list[np.ndarray]) -> list[tuple[int, int]]:
