@@ -48,6 +48,8 @@ def test_no_interpenetration_beyond_limit(kind):
     for f in range(6):
         assert depth(motions[f]) == pytest.approx(depths[f])
     assert min(info["joint_scale"]) < 1.0  # some frames had to be shrunk
+    if kind == "dynamic":  # one factor for the whole smooth trajectory
+        assert len(set(info["joint_scale"])) == 1
 
 
 def test_rigid_parts_of_motion():

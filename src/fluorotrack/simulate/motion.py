@@ -21,7 +21,8 @@ Kinds:
 
 :func:`make_motion` then checks every frame with the meshes and shrinks the joint angles of
 a frame (halving, up to 6 times, then none) until no pair of bones interpenetrates by more
-than ``max_penetration_mm``.
+than ``max_penetration_mm`` (or than the rest pose does, if that is more). A ``dynamic``
+trajectory uses one factor for all its frames (the smallest needed), so it stays smooth.
 """
 
 from __future__ import annotations
@@ -210,21 +211,32 @@ def make_motion(
     rest = 0.0
     if penetration is not None and n_bones > 1:
         rest = float(penetration(np.tile(np.eye(4), (n_bones, 1, 1))))
+    limit = max(settings.max_penetration_mm, rest)
+
+    def frame(f: int, scale: float) -> tuple[np.ndarray, float]:
+        m = chain_motions(centroids, globals_[f], joints[f] * scale)
+        if penetration is None or n_bones < 2:
+            return m, 0.0
+        return m, float(penetration(m))
+
     for f in range(n_frames):
         scale = 1.0
         for attempt in range(8):
-            m = chain_motions(centroids, globals_[f], joints[f] * scale)
-            if penetration is None or n_bones < 2:
-                break
-            depth = float(penetration(m))
-            limit = max(settings.max_penetration_mm, rest)
-            if depth <= limit:
+            m, depth = frame(f, scale)
+            if depth <= limit or scale == 0.0:
                 break
             scale = 0.0 if attempt >= 6 else scale * 0.5
-        motions[f] = m
-        scales[f] = scale
-        if penetration is not None and n_bones > 1:
-            depths[f] = depth
+        motions[f], depths[f], scales[f] = m, depth, scale
+    if kind == "dynamic" and np.ptp(scales) > 0:
+        # one factor for the whole trajectory, so that it stays smooth
+        scale = float(scales.min())
+        for _ in range(8):
+            results = [frame(f, scale) for f in range(n_frames)]
+            if all(d <= limit for _, d in results) or scale == 0.0:
+                break
+            scale = scale * 0.5 if scale > 1 / 64 else 0.0
+        for f, (m, d) in enumerate(results):
+            motions[f], depths[f], scales[f] = m, d, scale
     return motions, depths, {"joint_scale": scales.tolist(), "rest_penetration_mm": rest}
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import os
 import shutil
 import time
 from collections.abc import Callable
@@ -49,7 +50,7 @@ from fluorotrack.simulate.geometry import BiplaneGeometry, camera_rays, cameras_
 from fluorotrack.simulate.motion import MotionSettings, make_motion, perturb_pose
 from fluorotrack.simulate.objects import bone_markers, calibration_objects, calibration_placements
 from fluorotrack.simulate.presets import SPINE4, Preset, get_preset
-from fluorotrack.simulate.volumes import Scene, build_scene
+from fluorotrack.simulate.volumes import BoneVolume, Scene, build_scene
 
 BEAD_DIAMETER_MM = 2.0
 MARKER_DIAMETER_MM = 1.5
@@ -139,6 +140,59 @@ def _rays_record(rays: RayGeometry) -> list:
             rays.width, rays.height]
 
 
+def cached_scene(ct_path: Path, mask_path: Path, key: str, **kwargs: object) -> Scene:
+    """Return :func:`build_scene` of the CT, from ``<cache>/simulate/scenes/<key>.npz`` if there."""
+    folder = cache_dir() / "simulate" / "scenes"
+    path = folder / f"{key}.npz"
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta"]))
+            bones = {
+                n: BoneVolume(n, data[f"mu_{n}"], data[f"affine_{n}"], meta["fill_hu"][n])
+                for n in meta["bones"]
+            }
+            return Scene(data["background_mu"], data["background_affine"], bones,
+                         data["isocentre_ct"], data["tf_world_ct"], meta["settings"])
+    scene = build_scene(read_volume(ct_path), read_volume(mask_path), **kwargs)
+    folder.mkdir(parents=True, exist_ok=True)
+    arrays = {"background_mu": scene.background_mu, "background_affine": scene.background_affine,
+              "isocentre_ct": scene.isocentre_ct, "tf_world_ct": scene.tf_world_ct}
+    for n, b in scene.bones.items():
+        arrays[f"mu_{n}"] = b.mu
+        arrays[f"affine_{n}"] = b.affine
+    meta = {"bones": list(scene.bones), "settings": scene.settings,
+            "fill_hu": {n: b.fill_hu for n, b in scene.bones.items()}}
+    tmp = folder / f".{key}.{os.getpid()}.tmp.npz"
+    np.savez(tmp, meta=np.array(json.dumps(meta)), **arrays)
+    tmp.replace(path)
+    return scene
+
+
+def attach_cached_sdf(bone: BoneModel, mesh_path: Path) -> None:
+    """Give ``bone`` its signed distance field from the cache (computed and stored if absent).
+
+    The field is the registration layer's :func:`fluorotrack.models.sdf.bone_sdf`, stored in
+    ``<cache>/simulate/sdf/`` keyed by the mesh file's and sdf module's content.
+    """
+    from fluorotrack.models import sdf as sdf_module
+
+    digest = hashlib.sha256(Path(mesh_path).read_bytes())
+    digest.update(Path(sdf_module.__file__).read_bytes())
+    path = cache_dir() / "simulate" / "sdf" / f"{digest.hexdigest()[:20]}.npz"
+    if path.is_file():
+        with np.load(path) as data:
+            bone.extra["sdf"] = sdf_module.SignedDistanceField(
+                data["values"], data["origin"], float(data["spacing"]), float(data["margin"])
+            )
+        return
+    field_ = sdf_module.bone_sdf(bone)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, values=field_.values, origin=field_.origin, spacing=field_.spacing,
+             margin=field_.margin)
+    tmp.replace(path)
+
+
 def background_line_integrals(
     scene: Scene, rays: dict[str, RayGeometry], *, scene_key: str
 ) -> tuple[dict[str, np.ndarray], dict[str, float], bool]:
@@ -177,7 +231,7 @@ def background_line_integrals(
         img = render_drr(scene.background_mu, scene.background_affine, r,
                          tf_world_volume=scene.tf_world_ct)
         seconds[name] = time.perf_counter() - t0
-        tmp = folder / f".{name}-{key}.tmp.npz"
+        tmp = folder / f".{name}-{key}.{os.getpid()}.tmp.npz"
         np.savez_compressed(tmp, line_integrals=img.astype(np.float32))
         tmp.replace(path)
         out[name] = img
@@ -387,17 +441,18 @@ def simulate(
         raise InputError(f"frames: need at least 1, got {n_frames}")
     moving = preset.moving if preset.moving else SPINE4
     ct_paths = fetch_ct(quiet=True)
-    ct = read_volume(ct_paths.ct)
-    labels = read_volume(ct_paths.mask)
     t0 = time.perf_counter()
-    scene = build_scene(
-        ct, labels, {n: VERTEBRAE[n] for n in moving},
-        hidden={n: VERTEBRAE[n] for n in preset.hidden}, fov=fov,
-        no_contrast=soft_organ_labels(ct_paths.structures),
-        limb_radius_mm=options.limb_radius_mm,
-    )
+    scene_args = {
+        "moving": {n: VERTEBRAE[n] for n in moving},
+        "hidden": {n: VERTEBRAE[n] for n in preset.hidden},
+        "no_contrast": soft_organ_labels(ct_paths.structures),
+        "fov": fov,
+        "limb_radius_mm": float(options.limb_radius_mm),
+    }
+    scene_key = _key([CT_FILES["cxr.nii.gz"][1], CT_FILES["mask.nii.gz"][1], scene_args,
+                      code_version()])
+    scene = cached_scene(ct_paths.ct, ct_paths.mask, scene_key, **scene_args)
     t_scene = time.perf_counter() - t0
-    scene_key = _key([CT_FILES["cxr.nii.gz"][1], CT_FILES["mask.nii.gz"][1], scene.settings])
     rays = camera_rays(options.geometry)
     cameras = cameras_from_rays(rays)
     pitch = options.geometry.pitch_mm
@@ -468,6 +523,8 @@ def _simulate_frames(
         if frame_file_for(mesh_src[n]).is_file():
             shutil.copyfile(frame_file_for(mesh_src[n]), frame_file_for(dst))
         bones[n] = load_bone_model(dst, n)
+        if len(names) > 1:
+            attach_cached_sdf(bones[n], dst)
     centroids = np.array([tf_rest[:3, :3] @ bones[n].centroid + tf_rest[:3, 3] for n in names])
     t0 = time.perf_counter()
     depth_fn = _penetration_function([bones[n] for n in names], tf_rest)
