@@ -71,18 +71,47 @@ def test_sphere_in_world_frame(oblique_sphere):
     assert abs(radial.mean() - 12.0) < 0.2
 
 
+def _side_radial_rms(vertices, centre, radius):
+    """RMS radial error away from the two slice-wise caps (where the label ends is unknown
+    within a slab; on the sides the label's outline is known in every slice)."""
+    d = vertices - centre
+    r = np.linalg.norm(d, axis=1)
+    side = np.abs(d @ OBLIQUE[:, 2]) / r < 0.8
+    return float(np.sqrt(np.mean((r[side] - radius) ** 2)))
+
+
 def test_no_staircase_on_thick_slices(oblique_sphere):
-    """Against the true sphere a smoothed mesh is much closer than the terraced label."""
+    """Against the true sphere the mesh is far closer than the terraced label surface."""
     mask, affine, vertices, _, _ = oblique_sphere
     centre = np.array([5.0, -3, 2])
-    rms = np.sqrt(np.mean((np.linalg.norm(vertices - centre, axis=1) - 12.0) ** 2))
     terraced, _ = mesh_from_mask(
-        mask, affine, target_faces=3000, smooth_sigma_mm=0.0, taubin_iterations=0
+        mask, affine, target_faces=3000, smooth_sigma_mm=0.0, taubin_iterations=0,
+        method="indicator",
     )
-    rms_terraced = np.sqrt(np.mean((np.linalg.norm(terraced - centre, axis=1) - 12.0) ** 2))
-    assert rms_terraced > 0.4  # the 2.5 mm terraces of the label itself
-    assert rms < 0.3
-    assert rms < 0.6 * rms_terraced
+    smoothed_indicator, _ = mesh_from_mask(mask, affine, target_faces=3000, method="indicator")
+    assert _side_radial_rms(terraced, centre, 12.0) > 0.3  # the 2.5 mm terraces
+    assert _side_radial_rms(smoothed_indicator, centre, 12.0) < 0.2
+    assert _side_radial_rms(vertices, centre, 12.0) < 0.08  # shape-based interpolation
+
+
+def test_shape_interpolation_slopes_between_slices():
+    # A cone sampled on 2.5 mm slices: its outline shrinks by 1 mm per slice. The mesh must
+    # follow the slope, not a terrace at mid-slab: the radius of mesh vertices grows
+    # linearly with depth within every slab.
+    shape, spacing = (60, 60, 14), (0.5, 0.5, 2.5)
+    affine, xyz = _grid(shape, spacing)
+    rho = np.hypot(xyz[..., 0], xyz[..., 1])
+    mask = (rho <= 12.0 - 0.4 * xyz[..., 2]) & (np.abs(xyz[..., 2]) <= 12.0)
+    vertices, faces = mesh_from_mask(mask, affine, target_faces=6000)
+    side = (np.abs(vertices[:, 2]) < 8.0)
+    v = vertices[side]
+    residual = np.hypot(v[:, 0], v[:, 1]) - (12.0 - 0.4 * v[:, 2])
+    assert np.sqrt(np.mean(residual**2)) < 0.12
+    terraced, _ = mesh_from_mask(mask, affine, target_faces=6000, method="indicator",
+                                 smooth_sigma_mm=0.0, taubin_iterations=0)
+    t = terraced[np.abs(terraced[:, 2]) < 8.0]
+    res_t = np.hypot(t[:, 0], t[:, 1]) - (12.0 - 0.4 * t[:, 2])
+    assert np.sqrt(np.mean(res_t**2)) > 2.0 * np.sqrt(np.mean(residual**2))
 
 
 def test_flipped_grid_gives_outward_normals():
@@ -184,5 +213,7 @@ def test_input_errors():
         mesh_from_mask(np.ones((5, 5), bool), np.eye(4))
     with pytest.raises(InputError, match="affine"):
         mesh_from_mask(np.ones((5, 5, 5), bool), np.zeros((4, 4)))
+    with pytest.raises(InputError, match="method"):
+        mesh_from_mask(np.ones((5, 5, 5), bool), np.eye(4), method="spline")
     with pytest.raises(InputError, match="target_faces"):
         mesh_from_mask(np.ones((5, 5, 5), bool), np.eye(4), target_faces=10)

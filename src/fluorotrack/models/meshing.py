@@ -5,22 +5,31 @@ outward normals, in world millimetres:
 
 1. **Crop** the mask to its bounding box plus a margin (zeros beyond the volume's edge, so a
    bone cut by the field of view is capped there).
-2. **Resample to a near-isotropic grid** by linear interpolation of the mask's indicator:
-   each index axis is refined by ``ceil(spacing / min(spacing))`` (2.5 mm slices of a
-   0.70 mm CT become 0.625 mm slices). Linear interpolation does not change the indicator's
-   0.5 iso-surface between original samples, so nothing is invented.
-3. **Gaussian smoothing** of the indicator with a standard deviation given in mm per axis
-   (default ``0.45 x`` the original voxel size along that axis, at least 0.35 mm): enough
-   to remove the terraces that thick slices leave, little enough to keep thin processes.
-4. **Marching cubes** (scikit-image, Lewiner) at level 0.5; the largest connected surface
-   is kept (one bone, one surface).
+2. **Shape-based interpolation** (Raya & Udupa 1990) of the mask on a near-isotropic grid:
+   a signed distance (mm, negative inside; zero half-way between an inside and an outside
+   voxel centre) is computed *within each slice* (2D Euclidean distance transform) when the
+   slice spacing exceeds 1.5 x the in-plane spacing, else in 3D; it is clamped to
+   +-2 x the largest voxel size (a slice without the bone next to one with it takes the
+   neighbour's absolute distances, which puts end caps half-way between the slices, as in
+   the label) and linearly interpolated between slices (each index axis
+   refined by ``ceil(spacing / min(spacing))``: 2.5 mm slices of a 0.70 mm CT become
+   0.625 mm). Between two slices the surface then moves linearly from one slice's outline
+   to the next instead of forming a flat terrace at mid-slab, which is what makes 2.5 mm
+   slices give no staircase. (``method="indicator"`` interpolates the 0/1 indicator
+   instead: terraces remain under the smoothing; kept for comparison.)
+3. **Gaussian smoothing** of that field with a standard deviation in mm per axis (default
+   half the smallest voxel size on every axis): removes the in-plane pixel steps.
+4. **Marching cubes** (scikit-image, Lewiner) at the zero level (0.5 for the indicator);
+   the largest connected surface is kept (one bone, one surface).
 5. **Taubin smoothing** (``trimesh.smoothing.filter_taubin``, lambda 0.5, mu -0.53), a
    low-pass filter that does not shrink the mesh the way Laplacian smoothing does.
-6. **Decimation** to ``target_faces`` with quadric edge collapse (fast-simplification).
+6. **Decimation** to ``target_faces`` with quadric edge collapse (fast-simplification), in
+   checked stages that keep the topology (:func:`decimate`).
 7. **Volume restoration**: the smoothing steps still lose a little volume at thin, curved
-   parts; every vertex is moved along its area-weighted normal by one common offset
-   ``(V_label - V_mesh) / A_mesh`` (twice), which restores the label's voxel volume. The
-   offset (typically below 0.1 mm) is returned in the quality record.
+   parts and at the caps of the first and last slices; every vertex is moved along its
+   area-weighted normal by one common offset ``(V_label - V_mesh) / A_mesh`` (twice),
+   which restores the label's voxel volume. The
+   offset (about 0.13 mm for the demo vertebrae) is returned in the quality record.
 8. **Checks**: every edge shared by exactly two faces with opposite orientation, every
    vertex a single fan of faces (no pinches), positive enclosed volume (outward normals).
    A mesh failing a check raises :class:`~fluorotrack.errors.InputError` naming the problem.
@@ -48,10 +57,14 @@ TAUBIN_ITERATIONS = 10
 ISO_LEVEL = 0.5 + 1e-9
 #: Default decimation target (faces).
 DEFAULT_TARGET_FACES = 8000
-#: Smallest default Gaussian standard deviation, mm.
-MIN_SIGMA_MM = 0.35
-#: Default Gaussian standard deviation as a fraction of the original voxel size per axis.
-SIGMA_FRACTION = 0.45
+#: Default Gaussian standard deviation as a fraction of the smallest voxel size.
+SIGMA_FRACTION = 0.5
+#: Slice spacing / in-plane spacing above which distances are computed per slice.
+SLICEWISE_RATIO = 1.5
+#: The signed distance is clamped to +- this factor x the largest voxel size.
+SDF_CLAMP_FACTOR = 2.0
+#: Interpolation methods of :func:`mesh_from_mask`.
+METHODS = ("shape", "indicator")
 
 
 @dataclass(frozen=True)
@@ -114,15 +127,17 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshChecks:
     """
     faces = np.asarray(faces, dtype=np.int64)
     n_faces = faces.shape[0]
+    n_vert = int(faces.max()) + 1 if faces.size else 0
     directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    undirected = np.sort(directed, axis=1)
+    # Edges as single int64 keys (fast 1D unique).
+    lo_hi = np.sort(directed, axis=1)
     _, inverse, counts = np.unique(
-        undirected, axis=0, return_inverse=True, return_counts=True
+        lo_hi[:, 0] * n_vert + lo_hi[:, 1], return_inverse=True, return_counts=True
     )
     inverse = inverse.ravel()
     closed = bool(np.all(counts == 2))
     # Oriented: each directed edge appears once (its twin runs the other way).
-    _, dcounts = np.unique(directed, axis=0, return_counts=True)
+    _, dcounts = np.unique(directed[:, 0] * n_vert + directed[:, 1], return_counts=True)
     oriented = bool(np.all(dcounts == 1))
     # Face connectivity through shared edges.
     owner = np.tile(np.arange(n_faces), 3)
@@ -136,14 +151,14 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray) -> MeshChecks:
     # joins the pairs (a, b) and (a, c). One connected component per fan.
     corners = np.concatenate([faces, faces[:, [1, 2, 0]], faces[:, [2, 0, 1]]])
     pair_keys = np.concatenate(
-        [corners[:, [0, 1]], corners[:, [0, 2]]]
+        [corners[:, 0] * n_vert + corners[:, 1], corners[:, 0] * n_vert + corners[:, 2]]
     )
-    uniq_pairs, pair_idx = np.unique(pair_keys, axis=0, return_inverse=True)
+    uniq_pairs, pair_idx = np.unique(pair_keys, return_inverse=True)
     pair_idx = pair_idx.ravel()
     n_corner = corners.shape[0]
     link = sp.coo_matrix(
         (np.ones(n_corner), (pair_idx[:n_corner], pair_idx[n_corner:])),
-        shape=(uniq_pairs.shape[0], uniq_pairs.shape[0]),
+        shape=(uniq_pairs.size, uniq_pairs.size),
     )
     n_fans, _ = connected_components(link, directed=False)
     n_used = np.unique(faces).size
@@ -193,20 +208,35 @@ def largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarr
     return remove_unused_vertices(vertices, faces)
 
 
-#: Aggressiveness values of fast-simplification tried in turn until the result is manifold.
-DECIMATION_AGGRESSIVENESS = (7.0, 6.0, 5.0, 8.0, 4.0)
+#: Aggressiveness values of fast-simplification tried in turn for one decimation stage.
+DECIMATION_AGGRESSIVENESS = (7.0, 5.0, 3.0)
+#: Face-count fractions tried in turn for one stage (of the stage's input).
+DECIMATION_STAGES = (0.5, 0.75, 0.9)
+
+
+def _same_topology(checks: MeshChecks, reference: MeshChecks) -> bool:
+    return (
+        checks.closed
+        and checks.oriented
+        and checks.vertex_manifold
+        and checks.n_components == reference.n_components
+        and checks.euler == reference.euler
+    )
 
 
 def decimate(
     vertices: np.ndarray, faces: np.ndarray, target_faces: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Reduce a closed mesh to about ``target_faces`` faces, keeping it a closed 2-manifold.
+    """Reduce a closed mesh towards ``target_faces`` faces without changing its topology.
 
-    Quadric edge collapse (fast-simplification) can, rarely, fold the surface into
-    non-manifold edges. The result is therefore checked (:func:`check_mesh`) and the
-    collapse re-run with the next aggressiveness of :data:`DECIMATION_AGGRESSIVENESS` (and
-    then with a 2% larger target) until the output is closed, oriented and
-    vertex-manifold with as many pieces as the input.
+    Quadric edge collapse (fast-simplification) knows nothing of topology: at a thin part it
+    can join two sheets into non-manifold edges or close a handle. The reduction is therefore
+    done in stages (at most halving the faces per stage), each checked with
+    :func:`check_mesh`: closed, oriented, vertex-manifold, and the same number of pieces
+    and Euler characteristic (genus) as the input. A stage that fails is re-run more gently
+    (:data:`DECIMATION_STAGES`, :data:`DECIMATION_AGGRESSIVENESS`); when no gentler stage
+    passes either, the last valid mesh is returned, so the result is always valid and may
+    keep more faces than asked.
 
     Parameters
     ----------
@@ -219,40 +249,35 @@ def decimate(
     -------
     vertices, faces : arrays
         The reduced mesh (unused vertices removed).
-
-    Raises
-    ------
-    InputError
-        When no attempt gives a manifold mesh.
     """
     import fast_simplification
 
-    if faces.shape[0] <= target_faces:
-        return vertices, faces
-    n_pieces = check_mesh(vertices, faces).n_components
-    for target in (target_faces, int(round(1.02 * target_faces))):
-        for agg in DECIMATION_AGGRESSIVENESS:
-            v, f = fast_simplification.simplify(
-                np.asarray(vertices, dtype=np.float64),
-                np.asarray(faces, dtype=np.int32),
-                target_count=min(target, faces.shape[0] - 1),
-                agg=agg,
-            )
-            v, f = remove_unused_vertices(np.asarray(v, np.float64), np.asarray(f, np.int64))
-            if f.shape[0] > 1.1 * target:
-                continue  # this aggressiveness stops early: not a reduction to the target
-            checks = check_mesh(v, f)
-            if (
-                checks.closed
-                and checks.oriented
-                and checks.vertex_manifold
-                and checks.n_components == n_pieces
-            ):
-                return v, f
-    raise InputError(
-        f"mesh: decimation to {target_faces} faces did not give a manifold surface; "
-        "try another target_faces"
-    )
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    reference = check_mesh(vertices, faces)
+    while faces.shape[0] > target_faces:
+        n = faces.shape[0]
+        accepted = None
+        for fraction in DECIMATION_STAGES:
+            stage_target = max(int(target_faces), int(fraction * n))
+            if stage_target >= n:
+                break
+            for agg in DECIMATION_AGGRESSIVENESS:
+                v, f = fast_simplification.simplify(
+                    vertices, faces.astype(np.int32), target_count=stage_target, agg=agg
+                )
+                v, f = remove_unused_vertices(np.asarray(v, np.float64), np.asarray(f, np.int64))
+                if f.shape[0] >= n or f.shape[0] > 1.05 * stage_target:
+                    continue  # this aggressiveness stops early
+                if _same_topology(check_mesh(v, f), reference):
+                    accepted = (v, f)
+                    break
+            if accepted is not None:
+                break
+        if accepted is None:
+            break
+        vertices, faces = accepted
+    return vertices, faces
 
 
 def _crop_with_margin(
@@ -303,11 +328,8 @@ def _indicator_grid(
     spacing = np.linalg.norm(affine[:3, :3], axis=0)
     margin = np.ceil(margin_mm / spacing).astype(np.int64) + 2
     crop, lo = _crop_with_margin(mask, margin)
-    factors = np.maximum(1, np.ceil(spacing / spacing.min() - 1e-6)).astype(np.int64)
-    fine = _upsample_linear(crop, factors)
-    fine_affine = affine @ np.diag([1 / factors[0], 1 / factors[1], 1 / factors[2], 1.0])
-    fine_affine[:3, 3] = affine[:3, :3] @ lo + affine[:3, 3]
-    return fine, fine_affine, spacing
+    factors = _refine_factors(spacing)
+    return _upsample_linear(crop, factors), _fine_affine(affine, lo, factors), spacing
 
 
 def _check_mask(mask: np.ndarray, affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -325,7 +347,56 @@ def _check_mask(mask: np.ndarray, affine: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def default_sigma_mm(spacing: np.ndarray) -> np.ndarray:
     """Return the default Gaussian standard deviation per index axis, mm."""
-    return np.maximum(SIGMA_FRACTION * np.asarray(spacing, float), MIN_SIGMA_MM)
+    spacing = np.asarray(spacing, float)
+    return np.full(3, SIGMA_FRACTION * float(spacing.min()))
+
+
+def _refine_factors(spacing: np.ndarray) -> np.ndarray:
+    return np.maximum(1, np.ceil(spacing / spacing.min() - 1e-6)).astype(np.int64)
+
+
+def _fine_affine(affine: np.ndarray, lo: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    fine_affine = affine @ np.diag([1 / factors[0], 1 / factors[1], 1 / factors[2], 1.0])
+    fine_affine[:3, 3] = affine[:3, :3] @ lo + affine[:3, 3]
+    return fine_affine
+
+
+def shape_distance_grid(
+    mask: np.ndarray, affine: np.ndarray, margin_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Crop a mask and return its shape-interpolated signed distance on a near-isotropic grid.
+
+    See step 2 of the module docstring. Returns the field (mm, negative inside) and its
+    (4, 4) index-to-world affine.
+    """
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    clamp = SDF_CLAMP_FACTOR * float(spacing.max())
+    margin = np.ceil(margin_mm / spacing).astype(np.int64) + 2
+    crop, lo = _crop_with_margin(mask, margin)
+    inside = crop > 0.5
+    sampling = spacing.copy()
+    coarse = int(np.argmax(spacing))
+    others = [a for a in range(3) if a != coarse]
+    slicewise = bool(spacing[coarse] > SLICEWISE_RATIO * spacing[others].max())
+    if slicewise:
+        # Distances within each slice: a prohibitive step across slices.
+        sampling[coarse] = 1e6 * float(spacing.max()) * max(crop.shape)
+    d_in = ndi.distance_transform_edt(inside, sampling=sampling)
+    d_out = ndi.distance_transform_edt(~inside, sampling=sampling)
+    sdf = np.clip(np.where(inside, -d_in, d_out), -clamp, clamp)
+    if slicewise:
+        # A slice without the bone next to one with it: mirror the neighbour's distances,
+        # so the end cap sits half-way between the slices, as the label's own boundary.
+        sdf = np.moveaxis(sdf, coarse, 0)
+        occupied = np.moveaxis(inside, coarse, 0).any(axis=(1, 2))
+        capped = sdf.copy()
+        for k in np.nonzero(~occupied)[0]:
+            for nb in (k - 1, k + 1):
+                if 0 <= nb < sdf.shape[0] and occupied[nb]:
+                    capped[k] = np.minimum(capped[k], np.abs(sdf[nb]))
+        sdf = np.moveaxis(capped, 0, coarse)
+    factors = _refine_factors(spacing)
+    return _upsample_linear(sdf, factors), _fine_affine(affine, lo, factors)
 
 
 def mesh_from_mask(
@@ -336,6 +407,7 @@ def mesh_from_mask(
     smooth_sigma_mm: float | tuple[float, float, float] | None = None,
     taubin_iterations: int = TAUBIN_ITERATIONS,
     restore_volume: bool = True,
+    method: str = "shape",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Build a watertight surface mesh of a binary mask, in world mm.
 
@@ -354,6 +426,9 @@ def mesh_from_mask(
         Taubin smoothing iterations (0 turns it off).
     restore_volume : bool
         Apply the final common normal offset that restores the label's voxel volume.
+    method : str
+        ``"shape"`` (shape-based interpolation of a signed distance, the default) or
+        ``"indicator"`` (linear interpolation of the 0/1 mask).
 
     Returns
     -------
@@ -375,6 +450,7 @@ def mesh_from_mask(
         smooth_sigma_mm=smooth_sigma_mm,
         taubin_iterations=taubin_iterations,
         restore_volume=restore_volume,
+        method=method,
     )
     return vertices, faces
 
@@ -387,6 +463,7 @@ def mesh_from_mask_with_info(
     smooth_sigma_mm: float | tuple[float, float, float] | None = None,
     taubin_iterations: int = TAUBIN_ITERATIONS,
     restore_volume: bool = True,
+    method: str = "shape",
 ) -> tuple[np.ndarray, np.ndarray, dict[str, float | int]]:
     """Do :func:`mesh_from_mask` and also return a record of the steps.
 
@@ -412,16 +489,26 @@ def mesh_from_mask_with_info(
         sigma_mm = np.broadcast_to(np.asarray(smooth_sigma_mm, dtype=np.float64), (3,)).copy()
         if np.any(sigma_mm < 0):
             raise InputError(f"smooth_sigma_mm: must be >= 0, got {smooth_sigma_mm}")
-    fine, fine_affine, _ = _indicator_grid(mask, affine, margin_mm=4.0 * float(sigma_mm.max()))
+    if method not in METHODS:
+        raise InputError(f"method: unknown {method!r} (use {', '.join(METHODS)})")
+    margin_mm = 4.0 * float(sigma_mm.max())
+    if method == "shape":
+        fine, fine_affine = shape_distance_grid(mask, affine, margin_mm)
+        # Inside is negative: level 0 (just off it, see ISO_LEVEL), outside values beyond.
+        level, direction, cval = ISO_LEVEL - 0.5, "ascent", float(fine.max())
+    else:
+        fine, fine_affine, _ = _indicator_grid(mask, affine, margin_mm)
+        level, direction, cval = ISO_LEVEL, "descent", 0.0
     fine_spacing = np.linalg.norm(fine_affine[:3, :3], axis=0)
     if np.any(sigma_mm > 0):
-        fine = ndi.gaussian_filter(fine, sigma_mm / fine_spacing, mode="constant", cval=0.0)
-    if fine.max() <= 0.5:
-        raise InputError("mask: too thin to mesh after smoothing (every value below 0.5)")
+        fine = ndi.gaussian_filter(fine, sigma_mm / fine_spacing, mode="constant", cval=cval)
+    inside_any = fine.min() < level if method == "shape" else fine.max() > level
+    if not inside_any:
+        raise InputError("mask: too thin to mesh after smoothing (no value inside the level)")
     # A sample exactly at the level makes marching cubes emit degenerate, unclosed pieces;
-    # the level is offset by 1e-9 (a shift of the surface by ~1e-9 voxel).
+    # the level is offset by 1e-9 (a shift of the surface by ~1e-9 voxel or mm).
     verts_idx, faces, _, _ = marching_cubes(
-        fine, level=ISO_LEVEL, gradient_direction="descent", allow_degenerate=False
+        fine, level=level, gradient_direction=direction, allow_degenerate=False
     )
     vertices = verts_idx.astype(np.float64) @ fine_affine[:3, :3].T + fine_affine[:3, 3]
     faces = faces.astype(np.int64)

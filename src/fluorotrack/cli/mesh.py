@@ -1,0 +1,236 @@
+"""``fluorotrack mesh``: bone surface models and anatomical frames from a CT.
+
+Usage::
+
+    fluorotrack mesh CT --labels LABELMAP --bone L1=31 --bone L2=30 -o DIR
+    fluorotrack mesh CT --threshold 250 --seed calcaneus=12.5,-40,88 -o DIR
+    fluorotrack mesh --demo -o DIR          # T11, T12, L1, L2 of the real CT
+
+Writes ``DIR/<bone>.stl`` (or ``--format ply|obj``) in the CT's world mm, the frame file
+``DIR/<bone>.frame.json`` (principal axes of inertia, or ``--landmarks``), and a picture of
+the meshes ``DIR/meshes.png`` (two views). Prints per bone: faces, volume, the ratio to the
+label's voxel volume, the mean distance to the label boundary, and whether the mesh is
+watertight.
+
+The landmarks file (``--landmarks``) is JSON::
+
+    {"L1": {"recipe": "vertebra",
+            "points": {"spinous_tip": [x, y, z], "body_anterior": [x, y, z],
+                       "transverse_left": [x, y, z], "transverse_right": [x, y, z]}}}
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fluorotrack.cli._common import console, emit_json, info, progress
+from fluorotrack.errors import InputError
+
+NAME = "mesh"
+HELP = "bone surface meshes and anatomical frames from a CT (label map or threshold)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``mesh``."""
+    parser.add_argument(
+        "ct", nargs="?", type=Path, metavar="CT",
+        help="CT volume (NIfTI, NRRD, MHA or a DICOM folder); not with --demo",
+    )
+    parser.add_argument("-o", "--output", type=Path, required=True, metavar="DIR",
+                        help="output folder")
+    parser.add_argument("--demo", action="store_true",
+                        help="mesh T11, T12, L1, L2 of the real CT (fetched and cached)")
+    parser.add_argument("--labels", type=Path, metavar="LABELMAP",
+                        help="label map on the CT's grid (one integer label per bone)")
+    parser.add_argument("--bone", action="append", default=[], metavar="NAME=LABEL",
+                        help="a bone and its label in --labels (repeat)")
+    parser.add_argument("--threshold", type=float, metavar="HU",
+                        help="lower HU threshold (with --seed)")
+    parser.add_argument("--upper", type=float, metavar="HU",
+                        help="upper HU threshold (optional, with --threshold)")
+    parser.add_argument("--seed", action="append", default=[], metavar="[NAME=]X,Y,Z",
+                        help="a point (world mm) in the bone, with --threshold (repeat for "
+                        "several bones; name them then)")
+    parser.add_argument("--faces", type=int, default=8000, metavar="N",
+                        help="faces per mesh after decimation (default 8000)")
+    parser.add_argument("--format", dest="fmt", choices=("stl", "ply", "obj"), default="stl",
+                        help="mesh file format (default stl)")
+    parser.add_argument("--axes", choices=("principal", "vertebra"), default="principal",
+                        help="sign/order rule of the inertia frame: generic principal axes, "
+                        "or vertebra (x anterior, y left, z cranial in an LPS CT)")
+    parser.add_argument("--landmarks", type=Path, metavar="JSON",
+                        help="named landmarks per bone (world mm) and their recipe")
+
+
+def _parse_bones(items: list[str]) -> dict[str, int]:
+    bones: dict[str, int] = {}
+    for item in items:
+        name, sep, label = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise InputError(f"--bone {item}: expected NAME=LABEL, e.g. L1=31")
+        try:
+            bones[name] = int(label)
+        except ValueError:
+            raise InputError(f"--bone {item}: label {label!r} is not an integer") from None
+    return bones
+
+
+def _parse_seeds(items: list[str]) -> dict[str, np.ndarray]:
+    seeds: dict[str, np.ndarray] = {}
+    for item in items:
+        name, sep, coords = item.rpartition("=")
+        if not sep:
+            name, coords = "bone", item
+        try:
+            xyz = np.array([float(c) for c in coords.split(",")])
+        except ValueError:
+            xyz = np.zeros(0)
+        if xyz.shape != (3,) or not np.all(np.isfinite(xyz)):
+            raise InputError(f"--seed {item}: expected [NAME=]X,Y,Z in world mm")
+        if name in seeds:
+            raise InputError(f"--seed {item}: bone {name!r} given twice; name the seeds")
+        seeds[name] = xyz
+    return seeds
+
+
+def _read_landmarks(path: Path | None) -> dict[str, dict[str, Any]]:
+    if path is None:
+        return {}
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    except ValueError as exc:
+        raise InputError(f"{path}: invalid JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: expected an object bone -> {{recipe, points}}")
+    out = {}
+    for bone, entry in doc.items():
+        if not isinstance(entry, dict) or "recipe" not in entry or "points" not in entry:
+            raise InputError(f"{path}: {bone}: expected {{\"recipe\": ..., \"points\": {{...}}}}")
+        points = {}
+        for name, value in dict(entry["points"]).items():
+            p = np.asarray(value, dtype=float)
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                raise InputError(f"{path}: {bone}.points.{name}: must be [x, y, z]")
+            points[str(name)] = p
+        out[str(bone)] = {"recipe": str(entry["recipe"]), "points": points}
+    return out
+
+
+def _report(results: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    table = Table(title="bone models", title_justify="left")
+    for col in ("bone", "faces", "volume mm^3", "volume ratio", "mean dist mm", "watertight",
+                "frame"):
+        table.add_column(col, justify="left" if col in ("bone", "frame") else "right")
+    for name, res in results.items():
+        q = res.quality
+        table.add_row(
+            name,
+            str(q["n_faces"]),
+            f"{q['volume_mm3']:.0f}",
+            f"{q['volume_ratio']:.4f}",
+            f"{q['mean_boundary_distance_mm']:.3f}",
+            "yes" if q["watertight"] else "NO",
+            res.method,
+        )
+    console.print(table)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``mesh``."""
+    from fluorotrack.io.meshes import read_mesh
+    from fluorotrack.models.anatomy import VERTEBRA_REFERENCE_LPS
+    from fluorotrack.models.demo import build_bone_model, demo_results, render_meshes_png
+    from fluorotrack.models.segmentation import mask_from_label, mask_from_threshold
+    from fluorotrack.models.volume import read_volume, world_to_index
+
+    if args.faces < 100:
+        raise InputError(f"--faces: must be at least 100, got {args.faces}")
+    out_dir: Path = args.output
+    landmarks = _read_landmarks(args.landmarks)
+    reference = VERTEBRA_REFERENCE_LPS if args.axes == "vertebra" else None
+    if args.demo:
+        if args.ct is not None or args.labels or args.threshold is not None or args.landmarks:
+            raise InputError("--demo: takes no CT, --labels, --threshold or --landmarks")
+        info(f"meshing T11, T12, L1, L2 of the real CT into {out_dir}")
+        results = demo_results(out_dir, target_faces=args.faces, fmt=args.fmt, quiet=False)
+        title = "fluorotrack demo vertebrae (diffdrr 0.6.1 chest CT)"
+    else:
+        if args.ct is None:
+            raise InputError("CT: give a CT volume, or --demo")
+        if not args.ct.exists():
+            raise InputError(f"{args.ct}: no such file or folder")
+        if (args.labels is None) == (args.threshold is None):
+            raise InputError("mesh: give either --labels with --bone, or --threshold with --seed")
+        jobs: list[tuple[str, Any]] = []
+        if args.labels is not None:
+            bones = _parse_bones(args.bone)
+            if not bones:
+                raise InputError("--labels: give at least one --bone NAME=LABEL")
+            labels = read_volume(args.labels)
+            affine = labels.affine
+            for name, label in bones.items():  # fail before any work is done
+                if not np.any(labels.data == label):
+                    raise InputError(f"{args.labels}: label {label} of bone {name} is not in "
+                                     "the label map")
+            for name, label in bones.items():
+                jobs.append((name, lambda label=label: mask_from_label(labels, label)))
+        else:
+            seeds = _parse_seeds(args.seed)
+            if not seeds:
+                raise InputError("--threshold: give at least one --seed [NAME=]X,Y,Z")
+            ct = read_volume(args.ct)
+            affine = ct.affine
+            for name, seed in seeds.items():
+                ijk = np.rint(world_to_index(ct, seed))
+                if np.any(ijk < 0) or np.any(ijk >= np.asarray(ct.shape)):
+                    raise InputError(f"--seed {name}: {seed.tolist()} is outside the CT "
+                                     f"{args.ct}")
+            for name, seed in seeds.items():
+                jobs.append((name, lambda seed=seed: mask_from_threshold(
+                    ct, args.threshold, seed, upper=args.upper)))
+        unknown = set(landmarks) - {name for name, _ in jobs}
+        if unknown:
+            raise InputError(f"{args.landmarks}: landmarks for unknown bone(s) "
+                             f"{', '.join(sorted(unknown))}")
+        results = {}
+        with progress("meshing", len(jobs), unit="bones") as advance:
+            for name, make_mask in jobs:
+                lm = landmarks.get(name)
+                results[name] = build_bone_model(
+                    make_mask(),
+                    affine,
+                    name,
+                    out_dir,
+                    target_faces=args.faces,
+                    fmt=args.fmt,
+                    reference=reference,
+                    landmarks=None if lm is None else lm["points"],
+                    recipe=None if lm is None else lm["recipe"],
+                    provenance={"source": str(args.labels or args.ct)},
+                )
+                advance()
+        title = f"bone models of {args.ct.name}"
+    png = render_meshes_png(
+        {name: read_mesh(res.mesh_path) for name, res in results.items()},
+        out_dir / "meshes.png",
+        title=title,
+    )
+    _report(results)
+    info(f"wrote {len(results)} meshes, frame files and {png}")
+    if args.json:
+        emit_json({
+            "output": str(out_dir),
+            "png": str(png),
+            "bones": [res.to_json() for res in results.values()],
+        })
+    return 0
