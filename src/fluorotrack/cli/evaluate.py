@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from fluorotrack.cli._common import emit_json, info, progress, to_jsonable
+from fluorotrack.cli._common import console, emit_json, info, progress, to_jsonable
 from fluorotrack.errors import InputError
 
 NAME = "evaluate"
@@ -118,7 +118,7 @@ def load_result(path: Path) -> Result:
 
 
 def load_truth(
-    trial: Any, args: argparse.Namespace
+    trial: Any, args: argparse.Namespace, result: Result
 ) -> tuple[dict[str, dict[int, np.ndarray]], Path | None, Any]:
     """Return the truth poses, the truth file (None for markers) and the marker truth."""
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
@@ -142,7 +142,7 @@ def load_truth(
             truth = marker_truth(
                 trial.frames, trial.n_frames, trial.cameras, beads, initial,
                 bead_diameter_mm=diameter, gate_px=args.gate, trapezoids=trapezoids,
-                progress=advance,
+                result_poses=result.poses, progress=advance,
             )  # fmt: skip
         return truth.poses, None, truth
     truth_path = args.truth if args.truth is not None else trial.truth
@@ -213,7 +213,7 @@ def evaluate(trial: Any, result: Result, args: argparse.Namespace, out_dir: Path
         paper_comparison_markdown,
     )
 
-    truth, truth_path, markers = load_truth(trial, args)
+    truth, truth_path, markers = load_truth(trial, args, result)
     bones = trial.load_bones()
     unknown = [b for b in truth if b not in bones]
     if unknown:
@@ -235,6 +235,13 @@ def evaluate(trial: Any, result: Result, args: argparse.Namespace, out_dir: Path
             f"- Marker truth: fit residual RMS {fit['residual_rms_mm']:.3f} mm "
             f"(max {fit['residual_max_mm']:.3f} mm), bead reprojection RMS "
             f"{fit['reprojection_rms_px']:.3f} px\n"
+        )
+        unfitted = {b: e["unfitted"] for b, e in fit["bones"].items() if e["unfitted"]}
+        markdown += (
+            f"- Frames without a marker fit (fewer than 3 consistent beads): "
+            f"{sum(len(v) for v in unfitted.values())}"
+            + "".join(f"; {b}: {v}" for b, v in unfitted.items())
+            + "\n"
         )
     if getattr(args, "paper_table", None):
         markdown += "\n" + paper_comparison_markdown(summary, table=args.paper_table)
@@ -259,6 +266,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(json_clean(evaluation.summary))
     else:
-        info(evaluation.markdown)
+        # tables must not be re-wrapped to the terminal width, nor read as rich markup
+        console.print(evaluation.markdown, soft_wrap=True, markup=False)
         info(f"written: {out_dir / 'evaluation.md'}, .csv, .json, evaluation_frames.csv")
     return 0

@@ -3,17 +3,23 @@
 Each bone carries metal beads whose model coordinates are known (``markers/<bone>.csv``, an
 XMALab frame-spec CSV). In each frame:
 
-1. beads are detected in every view (:func:`fluorotrack.imaging.beads.detect_beads`) and,
-   where the camera has a trapezoid correction, mapped to corrected pixels;
-2. every bead of every bone is predicted in every view from the bone's previous fitted pose
-   (the trial's ``initial_pose`` on the first frame) and matched to a detection by a
-   one-to-one assignment of least total distance (:func:`scipy.optimize.linear_sum_assignment`)
-   within ``gate_px`` of the prediction;
-3. beads matched in two views or more are triangulated with the trial cameras;
-4. each bone's pose is the Kabsch fit of its beads' model coordinates to their triangulated
-   positions (:func:`fluorotrack.geometry.rigid_fit.fit_rigid`); the fit residuals (mm) and
-   the reprojection errors (px) are reported. A bone with fewer than three triangulated beads
-   gets no truth pose in that frame.
+1. every bead of every bone is predicted in every view from a pose: the evaluated result's
+   pose of this frame when there is one (it serves only to find the beads; the truth pose is
+   fitted to the beads alone), else the constant-velocity extrapolation of the bone's fits
+   in the two previous frames, else its latest fit, else the trial's ``initial_pose``;
+2. beads are detected within ``gate_px`` of the predictions
+   (:func:`fluorotrack.imaging.beads.detect_beads`, on the predictions' bounding box) and
+   mapped to corrected pixels where the camera has a trapezoid correction;
+3. predictions and detections are matched one to one by least total distance
+   (:func:`scipy.optimize.linear_sum_assignment`) within ``gate_px``, beads matched in two
+   views or more are triangulated with the trial cameras, and each bone's pose is the Kabsch
+   fit (:func:`fluorotrack.geometry.rigid_fit.fit_rigid`) of its beads' model coordinates to
+   them, dropping the worst bead while a residual exceeds ``max_residual_mm``;
+4. the matching and fit are repeated once with predictions from that fit and the tighter
+   ``refine_gate_px``, which removes the wrong matches a poor first prediction allows.
+
+The fit residuals (mm) and bead reprojection errors (px) are reported. A bone with fewer
+than three consistent beads gets no truth pose in that frame (listed in ``unfitted``).
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import Camera
 from fluorotrack.geometry.homography import apply_homography
 from fluorotrack.geometry.rigid_fit import fit_rigid
-from fluorotrack.geometry.transforms import apply_transform
+from fluorotrack.geometry.transforms import apply_transform, invert_transform
 from fluorotrack.geometry.triangulation import reprojection_rms, triangulate
 from fluorotrack.imaging.beads import detect_beads
 
@@ -153,6 +159,33 @@ def match_beads(
     return out
 
 
+def _detect_near(
+    image: np.ndarray, uv: np.ndarray, radius_px: tuple[float, float], gate_px: float
+) -> np.ndarray:
+    """Detect beads only within ``gate_px`` of the predicted pixels ``uv``.
+
+    The search runs on the bounding box of the predictions (plus a margin for the
+    detector's support), which is much faster than the whole frame.
+    """
+    image = np.asarray(image)
+    height, width = image.shape
+    finite = uv[np.all(np.isfinite(uv), axis=1)]
+    if finite.size == 0:
+        return np.zeros((0, 2))
+    margin = gate_px + 4.0 * radius_px[1]
+    lo = np.clip(np.floor(finite.min(axis=0) - margin), 0, [width, height]).astype(int)
+    hi = np.clip(np.ceil(finite.max(axis=0) + margin) + 1, 0, [width, height]).astype(int)
+    if np.any(hi - lo < 3):
+        return np.zeros((0, 2))
+    crop = image[lo[1] : hi[1], lo[0] : hi[0]]
+    vv, uu = np.mgrid[lo[1] : hi[1], lo[0] : hi[0]]
+    near = np.zeros(crop.shape, dtype=bool)
+    for u, v in finite:
+        near |= (uu - u) ** 2 + (vv - v) ** 2 <= gate_px**2
+    found = detect_beads(crop, radius_px=radius_px, dark=True, mask=near)
+    return np.asarray(found, dtype=np.float64).reshape(-1, 2) + lo
+
+
 def fit_marker_frame(
     frame: int,
     images: Mapping[str, np.ndarray],
@@ -162,6 +195,8 @@ def fit_marker_frame(
     *,
     bead_diameter_mm: float,
     gate_px: float = 15.0,
+    refine_gate_px: float = 3.0,
+    max_residual_mm: float = 0.5,
     trapezoids: Mapping[str, np.ndarray | None] | None = None,
 ) -> tuple[dict[str, MarkerFit], list[str]]:
     """Fit the marker-based pose of every bone in one frame.
@@ -181,7 +216,11 @@ def fit_marker_frame(
     bead_diameter_mm : float
         Bead diameter, which sets the radius range searched by the detector.
     gate_px : float
-        Largest distance between a predicted and a detected bead.
+        Largest distance between a predicted and a detected bead (first pass).
+    refine_gate_px : float
+        The same in the second pass, whose predictions come from the first pass's fit.
+    max_residual_mm : float
+        Largest fit residual of a bead kept in the fit.
     trapezoids : mapping of camera name to (3, 3) array or None, optional
         Raw-to-corrected homography per camera.
 
@@ -195,52 +234,100 @@ def fit_marker_frame(
     trapezoids = trapezoids or {}
     names = [b for b in beads_model if b in predicted_poses]
     cams = list(cameras)
-    world_pred = {
-        b: apply_transform(np.asarray(predicted_poses[b], dtype=np.float64), beads_model[b])
-        for b in names
-    }
-    all_pred = np.concatenate([world_pred[b] for b in names]) if names else np.zeros((0, 3))
-    counts = [len(world_pred[b]) for b in names]
-    uv = np.full((len(cams), all_pred.shape[0], 2), np.nan)
-    for c, cam_name in enumerate(cams):
+    projections = [cameras[c].P for c in cams]
+
+    def predict(poses: Mapping[str, np.ndarray]) -> np.ndarray:
+        if not names:
+            return np.zeros((0, 3))
+        return np.concatenate(
+            [apply_transform(np.asarray(poses[b], dtype=np.float64), beads_model[b]) for b in names]
+        )
+
+    first = predict(predicted_poses)
+    detections = {}
+    for cam_name in cams:
         camera = cameras[cam_name]
-        radius = bead_radius_px(camera, all_pred, bead_diameter_mm)
+        radius = bead_radius_px(camera, first, bead_diameter_mm)
         r_lo = max(0.5, 0.6 * float(radius.min()))
         r_hi = max(r_lo, 1.6 * float(radius.max()))
-        detected = detect_beads(images[cam_name], radius_px=(r_lo, r_hi), dark=True)
         homography = trapezoids.get(cam_name)
+        predicted_uv = camera.project(first)
+        raw_uv = (
+            predicted_uv
+            if homography is None
+            else apply_homography(np.linalg.inv(homography), predicted_uv)
+        )
+        detected = _detect_near(images[cam_name], raw_uv, (r_lo, r_hi), gate_px)
         if homography is not None and len(detected):
             detected = apply_homography(homography, detected)
-        uv[c] = match_beads(camera.project(all_pred), detected, gate_px)
-    projections = [cameras[c].P for c in cams]
-    fits: dict[str, MarkerFit] = {}
-    unfitted: list[str] = []
-    start = 0
-    for bone, count in zip(names, counts, strict=True):
-        uv_b = uv[:, start : start + count]
-        start += count
-        points = triangulate(projections, uv_b)
-        ok = np.all(np.isfinite(points), axis=1)
-        if ok.sum() < 3:
-            unfitted.append(bone)
-            continue
+        detections[cam_name] = detected
+
+    def match_and_fit(
+        poses: Mapping[str, np.ndarray], gate: float
+    ) -> tuple[dict[str, MarkerFit], list[str]]:
+        world = predict(poses)
+        uv = np.stack(
+            [match_beads(cameras[c].project(world), detections[c], gate) for c in cams]
+        ) if names else np.zeros((len(cams), 0, 2))
+        fits: dict[str, MarkerFit] = {}
+        unfitted: list[str] = []
+        start = 0
+        for bone in names:
+            count = len(beads_model[bone])
+            uv_b = uv[:, start : start + count]
+            start += count
+            fit = _robust_fit(frame, bone, beads_model[bone], uv_b, projections, max_residual_mm)
+            if fit is None:
+                unfitted.append(bone)
+            else:
+                fits[bone] = fit
+        return fits, unfitted
+
+    coarse, _ = match_and_fit(predicted_poses, gate_px)
+    refined_poses = {
+        b: coarse[b].tf_world_bone if b in coarse else predicted_poses[b] for b in names
+    }
+    return match_and_fit(refined_poses, refine_gate_px)
+
+
+def _robust_fit(
+    frame: int,
+    bone: str,
+    model: np.ndarray,
+    uv: np.ndarray,
+    projections: Sequence[np.ndarray],
+    max_residual_mm: float,
+) -> MarkerFit | None:
+    """Triangulate one bone's matched beads and fit its pose, dropping inconsistent beads.
+
+    While the largest fit residual exceeds ``max_residual_mm`` and more than three beads
+    remain, the worst bead is dropped and the fit repeated; None when fewer than three beads
+    are triangulated or the last fit is still inconsistent.
+    """
+    points = triangulate(projections, uv)
+    ok = np.all(np.isfinite(points), axis=1)
+    while ok.sum() >= 3:
         try:
-            fit = fit_rigid(beads_model[bone][ok], points[ok])
+            fit = fit_rigid(model[ok], points[ok])
         except InputError:
-            unfitted.append(bone)
-            continue
-        fits[bone] = MarkerFit(
-            frame=int(frame),
-            bone=bone,
-            tf_world_bone=fit.tf_dst_src,
-            n_beads=int(ok.sum()),
-            residuals_mm=np.asarray(fit.residuals, dtype=np.float64),
-            rms_mm=float(fit.rms),
-            reprojection_px=np.asarray(
-                reprojection_rms(projections, points[ok], uv_b[:, ok]), dtype=np.float64
-            ),
-        )
-    return fits, unfitted
+            return None
+        residuals = np.asarray(fit.residuals, dtype=np.float64)
+        if residuals.max() <= max_residual_mm:
+            return MarkerFit(
+                frame=int(frame),
+                bone=bone,
+                tf_world_bone=fit.tf_dst_src,
+                n_beads=int(ok.sum()),
+                residuals_mm=residuals,
+                rms_mm=float(fit.rms),
+                reprojection_px=np.asarray(
+                    reprojection_rms(projections, points[ok], uv[:, ok]), dtype=np.float64
+                ),
+            )
+        if ok.sum() == 3:
+            return None
+        ok[np.flatnonzero(ok)[int(np.argmax(residuals))]] = False
+    return None
 
 
 def marker_truth(
@@ -252,7 +339,10 @@ def marker_truth(
     *,
     bead_diameter_mm: float,
     gate_px: float = 15.0,
+    refine_gate_px: float = 3.0,
+    max_residual_mm: float = 0.5,
     trapezoids: Mapping[str, np.ndarray | None] | None = None,
+    result_poses: Mapping[str, Mapping[int, np.ndarray]] | None = None,
     progress: Any = None,
 ) -> MarkerTruth:
     """Marker-based truth poses of every bone over a trial.
@@ -263,11 +353,13 @@ def marker_truth(
         Objects with ``read(k) -> (H, W) array`` (:class:`fluorotrack.io.images.FrameSource`).
     n_frames : int
         Frames to process, ``0 .. n_frames - 1``.
-    cameras, beads_model, bead_diameter_mm, gate_px, trapezoids
+    cameras, beads_model, bead_diameter_mm, gate_px, refine_gate_px, max_residual_mm, trapezoids
         As in :func:`fit_marker_frame`.
     initial_poses : mapping of bone name to (4, 4) array
-        Prediction of each bone's pose on the first frame; later frames are predicted from
-        the bone's last fitted pose.
+        Prediction of each bone's pose until it has been fitted once.
+    result_poses : mapping of bone name to mapping of frame to (4, 4) array, optional
+        Poses of the evaluated result, the first choice to predict the beads (only to find
+        and match them).
     progress : callable, optional
         Called once per frame (e.g. the ``advance`` of :func:`fluorotrack.cli._common.progress`).
 
@@ -286,26 +378,32 @@ def marker_truth(
             f"bones {', '.join(missing)}: no initial_pose to predict the beads from "
             "(set initial_pose in trial.toml)"
         )
-    predicted = {b: np.asarray(initial_poses[b], dtype=np.float64) for b in beads_model}
+    result_poses = result_poses or {}
+    latest = {b: np.asarray(initial_poses[b], dtype=np.float64) for b in beads_model}
     truth = MarkerTruth(
         poses={b: {} for b in beads_model}, unfitted={b: [] for b in beads_model}
     )
     for k in range(n_frames):
+        predicted = {}
+        for bone in beads_model:
+            fitted = truth.poses[bone]
+            if k in result_poses.get(bone, {}):
+                predicted[bone] = np.asarray(result_poses[bone][k], dtype=np.float64)
+            elif (k - 1) in fitted and (k - 2) in fitted:
+                # constant velocity: the last step repeated
+                predicted[bone] = fitted[k - 1] @ invert_transform(fitted[k - 2]) @ fitted[k - 1]
+            else:
+                predicted[bone] = latest[bone]
         images = {c: frames[c].read(k) for c in cameras}
         fits, unfitted = fit_marker_frame(
-            k,
-            images,
-            cameras,
-            beads_model,
-            predicted,
-            bead_diameter_mm=bead_diameter_mm,
-            gate_px=gate_px,
-            trapezoids=trapezoids,
-        )
+            k, images, cameras, beads_model, predicted,
+            bead_diameter_mm=bead_diameter_mm, gate_px=gate_px, refine_gate_px=refine_gate_px,
+            max_residual_mm=max_residual_mm, trapezoids=trapezoids,
+        )  # fmt: skip
         for bone, fit in fits.items():
             truth.poses[bone][k] = fit.tf_world_bone
             truth.fits.append(fit)
-            predicted[bone] = fit.tf_world_bone
+            latest[bone] = fit.tf_world_bone
         for bone in unfitted:
             truth.unfitted[bone].append(k)
         if progress is not None:
