@@ -234,6 +234,10 @@ class TrackSummary:
         return asdict(self)
 
 
+def _finite_or_none(value: Any) -> float | None:
+    return float(value) if value is not None and np.isfinite(value) else None
+
+
 def _as_pose(tf: Any) -> np.ndarray:
     out = np.array(tf, dtype=np.float64)
     out[3] = [0.0, 0.0, 0.0, 1.0]
@@ -402,7 +406,7 @@ class Tracker:
             state[name].landmarks = np.asarray(lm, dtype=np.float64).reshape(-1, 3)
         for name, status in rec["status"].items():
             if status != FAILED:
-                state[name].add_good(frame, poses[(frame, name)], rec["score"][name])
+                state[name].add_good(frame, poses[(frame, name)], rec["scores"][name])
 
     def _predict(self, k: int, name: str, st: _BoneState, start: np.ndarray,
                  images_k: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, dict[str, Any]]:
@@ -450,7 +454,8 @@ class Tracker:
         new_landmarks: dict[str, list[list[float]]] = {}
         for name, st in state.items():
             tf = _as_pose(result.poses[name]) if name in result.poses else None
-            score = float(result.scores.get(name, float("nan")))
+            score = _finite_or_none(result.scores.get(name))
+            score = float("nan") if score is None else score
             verdict = classify(
                 score, tf, centre_model=self.bones[name].centroid, history=st.history,
                 last_good=(st.good[-1][1], st.good[-1][0]) if st.good else None,
@@ -477,7 +482,7 @@ class Tracker:
         rec: dict[str, Any] = {
             "frame": int(k),
             "status": status,
-            "score": {n: float(result.scores.get(n, float("nan"))) for n in state},
+            "scores": {n: _finite_or_none(result.scores.get(n)) for n in state},
             "predictor": predictor,
             "prediction": {n: v for n, v in pred_info.items() if v},
             "reason": reason,

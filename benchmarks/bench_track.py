@@ -1,0 +1,155 @@
+"""Tracking benchmark: whole simulated trials tracked, errors against truth, failures counted.
+
+Figures (issue 6 acceptance):
+
+- ``dynamic``: ``spine4-dynamic`` (36 frames, binning 2) tracked with template prediction:
+  frames tracked, per-status counts, mean absolute error per axis (dx, dy, dz mm in each
+  bone's true anatomical axes; theta, phi, psi deg, y-x-z Euler angles of
+  ``R_true^T R_est``) per bone and pooled, against the paper's dynamic 0.36 mm / 0.42 deg.
+- ``fast``: ``spine4-fast`` (6-10 mm, 5-8 deg between frames) tracked three times: with
+  template prediction, with constant velocity only (``--no-template``), and from the
+  previous frame's result (the paper's plain frame-by-frame registration). Baselines of
+  the template predictor measured in the same run: failed frames and errors of each.
+- seconds per frame of each run (wall time, this machine).
+
+Trials are simulated once into ``cache_dir()/bench-track/`` and reused, or given with
+``--dynamic`` / ``--fast``. ``--smoke``: ``spine4-fast`` at binning 16 over 2 frames, tracked
+with templates (its figures mean nothing).
+
+Run: ``python benchmarks/bench_track.py [--smoke] [--binning N]`` (table on stderr, JSON on
+stdout) or ``python -m benchmarks track``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+AXES = ("dx_mm", "dy_mm", "dz_mm", "theta_deg", "phi_deg", "psi_deg")
+
+
+def _trial(preset: str, binning: int, frames: int | None, seed: int, given: str | None) -> Path:
+    from fluorotrack.data import cache_dir
+    from fluorotrack.simulate.geometry import BiplaneGeometry
+    from fluorotrack.simulate.trial import SimulationOptions, simulate
+
+    if given:
+        return Path(given)
+    folder = cache_dir() / "bench-track" / f"{preset}-b{binning}-f{frames or 'default'}-s{seed}"
+    if not (folder / "trial.toml").is_file() or not (folder / "simulation.json").is_file():
+        print(f"simulating {preset} (binning {binning}) into {folder}", file=sys.stderr,
+              flush=True)
+        opts = SimulationOptions(preset=preset, frames=frames, seed=seed, calibration=False,
+                                 geometry=BiplaneGeometry(binning=binning))
+        simulate(folder, opts)
+    return folder
+
+
+def _evaluate(trial, out: Path) -> dict:
+    from fluorotrack.evaluation.errors import compute_errors, summarize_errors
+    from fluorotrack.io.poses import poses_by_bone, read_poses_csv
+
+    truth = poses_by_bone(read_poses_csv(trial.truth))
+    result = poses_by_bone(read_poses_csv(out / "poses.csv"))
+    frames = {b.name: b.tf_model_anat for b in trial.load_bones().values()}
+    summary = summarize_errors(compute_errors(truth, result, frames))
+    pick = ["n", "translation_mean_mm", "rotation_mean_deg", "worst_mm", "worst_deg"]
+    pick += [f"{a.rsplit('_', 1)[0]}_mean_{a.rsplit('_', 1)[1]}" for a in AXES]
+    out_dict = {k: summary[k] for k in pick if k in summary}
+    out_dict["missing"] = summary.get("missing")
+    out_dict["bones"] = {b: {k: s[k] for k in pick if k in s}
+                         for b, s in summary.get("bones", {}).items()}
+    return out_dict
+
+
+def _track(folder: Path, out: Path, predictor: str) -> dict:
+    from fluorotrack.io.trial import load_trial
+    from fluorotrack.tracking.loop import Tracker, TrackingOptions, frame_order
+
+    trial = load_trial(folder)
+    table = (trial.options or {}).get("tracking", {})
+    options = replace(TrackingOptions.from_mapping(table), predictor=predictor)
+    t0 = time.perf_counter()
+    summary = Tracker(trial, options=options).run(out, frame_order(0, trial.n_frames),
+                                                  overwrite=True)
+    wall = time.perf_counter() - t0
+    failed = sum(len(v) for v in summary.failed_frames.values())
+    low = sum(c["low-score"] for c in summary.status_counts.values())
+    result = {
+        "frames": summary.frames,
+        "bone_frames_failed": failed,
+        "bone_frames_low_score": low,
+        "frames_with_a_failure": len({k for v in summary.failed_frames.values() for k in v}),
+        "predictors": {p: sum(c[p] for c in summary.predictor_counts.values())
+                       for p in ("initial", "template", "velocity", "previous")},
+        "seconds_per_frame": wall / max(summary.frames, 1),
+    }
+    result["errors"] = _evaluate(trial, out)
+    return result
+
+
+def _print_errors(title: str, errors: dict) -> None:
+    print(f"\n{title}", file=sys.stderr)
+    head = "bone      " + "".join(f"{a:>11}" for a in AXES)
+    print(head, file=sys.stderr)
+    rows = list(errors["bones"].items()) + [("all", errors)]
+    for bone, e in rows:
+        vals = [e.get(f"{a.rsplit('_', 1)[0]}_mean_{a.rsplit('_', 1)[1]}", float("nan"))
+                for a in AXES]
+        print(f"{bone:<10}" + "".join(f"{v:>11.3f}" for v in vals), file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(prog="bench_track", description=__doc__)
+    parser.add_argument("--smoke", action="store_true", help="tiny trial, figures meaningless")
+    parser.add_argument("--binning", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--dynamic", default=None, help="existing spine4-dynamic trial folder")
+    parser.add_argument("--fast", default=None, help="existing spine4-fast trial folder")
+    parser.add_argument("--skip-dynamic", action="store_true")
+    parser.add_argument("--skip-fast", action="store_true")
+    args = parser.parse_args(argv)
+
+    from fluorotrack.data import cache_dir
+
+    work = cache_dir() / "bench-track" / "runs"
+    results: dict = {}
+    if args.smoke:
+        folder = _trial("spine4-fast", 16, 2, args.seed, None)
+        results["smoke_template"] = _track(folder, work / "smoke-template", "template")
+        return results
+    if not args.skip_dynamic:
+        folder = _trial("spine4-dynamic", args.binning, None, args.seed, args.dynamic)
+        res = _track(folder, work / "dynamic-template", "template")
+        results["dynamic"] = res
+        _print_errors(f"spine4-dynamic, template prediction ({res['frames']} frames, "
+                      f"{res['bone_frames_failed']} bone-frames failed): mean |error|",
+                      res["errors"])
+        e = res["errors"]
+        t_axes = [e[f"{a}_mean_mm"] for a in ("dx", "dy", "dz")]
+        r_axes = [e[f"{a}_mean_deg"] for a in ("theta", "phi", "psi")]
+        res["max_axis_mean_mm"] = float(np.max(t_axes))
+        res["max_axis_mean_deg"] = float(np.max(r_axes))
+        res["meets_paper_dynamic"] = bool(
+            res["bone_frames_failed"] == 0 and np.max(t_axes) <= 0.36 and np.max(r_axes) <= 0.42
+        )
+    if not args.skip_fast:
+        folder = _trial("spine4-fast", args.binning, None, args.seed, args.fast)
+        for predictor in ("template", "velocity", "previous"):
+            res = _track(folder, work / f"fast-{predictor}", predictor)
+            results[f"fast_{predictor}"] = res
+            _print_errors(f"spine4-fast, {predictor} prediction ({res['frames']} frames, "
+                          f"{res['bone_frames_failed']} bone-frames failed, "
+                          f"{res['bone_frames_low_score']} low-score): mean |error|",
+                          res["errors"])
+    return results
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(sys.argv[1:]), indent=2, default=float))
