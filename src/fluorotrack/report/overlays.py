@@ -1,9 +1,11 @@
 """Overlays of registered bone contours on the fluoroscopic frames (the paper's Fig. 3a).
 
 Each overlay shows every view of one frame side by side: the frame windowed to 8 bits
-(:func:`fluorotrack.imaging.edges.to_8bit`; trapezoid-corrected when the camera has a
-correction, so that it matches ``P``) with each bone's occluding contour
-(:func:`fluorotrack.registration.contours.occluding_contour_segments`) drawn in the bone's
+(:func:`fluorotrack.imaging.edges.to_8bit`, window = 1st-99th percentile of the region the
+bones cover; trapezoid-corrected when the camera has a correction, so that it matches ``P``)
+with each bone's occluding contour
+(:func:`fluorotrack.registration.contours.occluding_contour_segments`, chains shorter than
+the paper's 100 px at 2688 px width left out, as the registration does) drawn in the bone's
 colour (:data:`fluorotrack.report.plots.BONE_COLOURS`), the bone names and the camera names.
 Views are scaled down to at most ``max_view_px`` on their longer side.
 """
@@ -19,7 +21,7 @@ import cv2
 import numpy as np
 
 from fluorotrack.geometry.camera import Camera
-from fluorotrack.imaging.edges import to_8bit, warp_trapezoid
+from fluorotrack.imaging.edges import PAPER_MIN_CONTOUR_PX, scaled_length, to_8bit, warp_trapezoid
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.registration.contours import occluding_contour_segments
 from fluorotrack.report.plots import bone_colour
@@ -72,17 +74,20 @@ def draw_view(
         The overlay, BGR.
     """
     frame = warp_trapezoid(image, trapezoid) if trapezoid is not None else np.asarray(image)
-    gray = to_8bit(frame)
+    min_length = scaled_length(PAPER_MIN_CONTOUR_PX, frame.shape[1])
+    contours = {
+        name: occluding_contour_segments(bones[name], tf, camera, min_length=min_length)
+        for name, tf in poses.items()
+        if name in bones and np.all(np.isfinite(tf))
+    }
+    gray = to_8bit(frame, window=_bone_window(frame, contours))
     if scale != 1.0:
         size = (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale)))
         gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
     canvas = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
     thickness = max(1, round(min(canvas.shape[:2]) / 400))
     font = 0.4 + min(canvas.shape[:2]) / 1600
-    for name, tf in poses.items():
-        if name not in bones or not np.all(np.isfinite(tf)):
-            continue
-        segments = occluding_contour_segments(bones[name], tf, camera)
+    for name, segments in contours.items():
         if len(segments) == 0:
             continue
         # pixel centres sit at integer coordinates both here and in OpenCV
@@ -95,6 +100,25 @@ def draw_view(
     if title:
         _label(canvas, title, (6, int(18 * font / 0.6)), font, (255, 255, 255))
     return canvas
+
+
+def _bone_window(
+    frame: np.ndarray, contours: Mapping[str, np.ndarray]
+) -> tuple[float, float] | None:
+    """Grey-level window of the region the bones cover (1st-99th percentile), if any."""
+    segments = [c.reshape(-1, 2) for c in contours.values() if len(c)]
+    if not segments:
+        return None
+    pts = np.concatenate(segments)
+    height, width = frame.shape
+    lo = np.clip(np.floor(pts.min(axis=0)), 0, [width - 1, height - 1]).astype(int)
+    hi = np.clip(np.ceil(pts.max(axis=0)) + 1, 1, [width, height]).astype(int)
+    region = np.asarray(frame[lo[1] : hi[1], lo[0] : hi[0]], dtype=np.float64)
+    region = region[np.isfinite(region)]
+    if region.size < 16:
+        return None
+    low, high = np.percentile(region, (1.0, 99.0))
+    return (float(low), float(high)) if high > low else None
 
 
 def _label(
