@@ -159,6 +159,23 @@ def test_mask_at_volume_edge_is_capped():
     assert q["watertight"] and abs(q["volume_ratio"] - 1) < 0.03
 
 
+def test_tiny_and_thin_masks():
+    affine = np.diag([0.7, 0.7, 2.5, 1.0])
+    voxel = np.zeros((10, 10, 5), bool)
+    voxel[5, 5, 2] = True
+    v, f = mesh_from_mask(voxel, affine, target_faces=500)
+    assert check_mesh(v, f).watertight
+    assert np.all(np.abs(v - [3.5, 3.5, 5.0]) < 2.5)  # stays a small blob at the voxel
+    plate = np.zeros((30, 30, 6), bool)
+    plate[5:25, 5:25, 3] = True  # a single slice
+    v, f = mesh_from_mask(plate, affine, target_faces=500)
+    q = mesh_quality(v, f, plate, affine)
+    assert q["watertight"] and abs(q["volume_ratio"] - 1) < 0.03
+    full = np.ones((6, 6, 3), bool)  # the bone fills the whole array: capped at the edges
+    v, f = mesh_from_mask(full, affine, target_faces=500)
+    assert abs(mesh_quality(v, f, full, affine)["volume_ratio"] - 1) < 0.03
+
+
 def test_quality_detects_offset_and_scale():
     mask, affine = sphere_mask(10.0, (40, 40, 40), (0.5, 0.5, 0.5))
     vertices, faces = mesh_from_mask(mask, affine, target_faces=3000)

@@ -27,8 +27,8 @@ outward normals, in world millimetres:
    checked stages that keep the topology (:func:`decimate`).
 7. **Volume restoration**: the smoothing steps still lose a little volume at thin, curved
    parts and at the caps of the first and last slices; every vertex is moved along its
-   area-weighted normal by one common offset ``(V_label - V_mesh) / A_mesh`` (twice),
-   which restores the label's voxel volume. The
+   area-weighted normal by one common offset ``(V_label - V_mesh) / A_mesh`` (twice, each
+   step at most half the smallest voxel size), which restores the label's voxel volume. The
    offset (about 0.13 mm for the demo vertebrae) is returned in the quality record.
 8. **Checks**: every edge shared by exactly two faces with opposite orientation, every
    vertex a single fan of faces (no pinches), positive enclosed volume (outward normals).
@@ -529,8 +529,12 @@ def mesh_from_mask_with_info(
     offset_total = 0.0
     if restore_volume:
         target = float(mask.sum()) * abs(float(np.linalg.det(affine[:3, :3])))
+        # At most half the smallest voxel size per step: a few-voxel mask gives a tiny
+        # surface whose volume cannot be restored by a small offset.
+        limit = 0.5 * float(spacing.min())
         for _ in range(2):
             delta = (target - signed_volume(vertices, faces)) / surface_area(vertices, faces)
+            delta = float(np.clip(delta, -limit, limit))
             vertices = vertices + delta * vertex_normals(vertices, faces)
             offset_total += delta
     checks = check_mesh(vertices, faces)
