@@ -74,10 +74,13 @@ def test_lowpass_zero_phase_and_gaps():
     noisy = slow + 0.3 * np.sin(2 * np.pi * 30.0 * t)
     out = lowpass(noisy, np.arange(200), 5.0, fs)
     assert np.max(np.abs(out[20:-20] - slow[20:-20])) < 0.02
-    frames = np.concatenate([np.arange(100), np.arange(105, 110)])
-    vals = np.concatenate([noisy[:100], noisy[105:110]])
+    frames = np.concatenate([np.arange(100), np.arange(105, 110), [120, 121]])
+    vals = np.concatenate([noisy[:100], noisy[105:110], noisy[120:122]])
     out2 = lowpass(vals, frames, 5.0, fs)
-    np.testing.assert_array_equal(out2[100:], vals[100:])  # short run left as is
+    # runs are filtered separately: the first as if alone, the too-short last one not at all
+    np.testing.assert_allclose(out2[:100], lowpass(vals[:100], frames[:100], 5.0, fs))
+    assert not np.allclose(out2[100:105], vals[100:105])
+    np.testing.assert_array_equal(out2[105:], vals[105:])
     with pytest.raises(InputError, match="frame_rate"):
         lowpass(vals, frames, 5.0, None)
     with pytest.raises(InputError, match="Nyquist"):

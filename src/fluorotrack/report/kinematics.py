@@ -169,8 +169,9 @@ def lowpass(
     Returns
     -------
     (F, ...) array of float
-        Filtered samples. Runs too short for :func:`~scipy.signal.filtfilt`'s padding
-        (``3 * (2 * order + 1)`` samples or fewer) are returned unfiltered.
+        Filtered samples. Each run is extended by odd reflection over
+        ``min(3 * (order + 1), len(run) - 1)`` samples at both ends
+        (:func:`scipy.signal.filtfilt`); runs of fewer than 3 samples are left as they are.
 
     Raises
     ------
@@ -191,8 +192,8 @@ def lowpass(
     breaks = np.flatnonzero(np.diff(frames) != 1) + 1
     padlen = 3 * max(len(a), len(b))
     for run in np.split(np.arange(len(frames)), breaks):
-        if len(run) > padlen:
-            out[run] = filtfilt(b, a, out[run], axis=0, padlen=padlen)
+        if len(run) >= 3:
+            out[run] = filtfilt(b, a, out[run], axis=0, padlen=min(padlen, len(run) - 1))
     return out
 
 
