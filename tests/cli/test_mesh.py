@@ -45,8 +45,9 @@ def phantom(tmp_path):
 def test_mesh_from_labels(capsys, tmp_path, phantom):
     ct, labels, centres = phantom
     out = tmp_path / "out"
-    code, summary, err = run(capsys, ct, "--labels", labels, "--bone", "A=3", "--bone", "B=4",
-                             "--faces", "1500", "-o", out)
+    (labels.parent / "structures.csv").write_text("structure,id\nbone_b,4\n")
+    code, summary, err = run(capsys, ct, "--labels", labels, "--bone", "A=3",
+                             "--bone", "B=bone_b", "--faces", "1500", "-o", out)
     assert code == 0, err
     assert [b["name"] for b in summary["bones"]] == ["A", "B"]
     assert (out / "meshes.png").stat().st_size > 10_000
@@ -89,6 +90,7 @@ def test_mesh_from_threshold_ply_and_landmarks(capsys, tmp_path, phantom):
         (["{ct}", "-o", "x"], "either --labels"),
         (["{ct}", "--labels", "{lab}", "-o", "x"], "at least one --bone"),
         (["{ct}", "--labels", "{lab}", "--bone", "A", "-o", "x"], "NAME=LABEL"),
+        (["{ct}", "--labels", "{lab}", "--bone", "A=femur", "-o", "x"], "--structures"),
         (["{ct}", "--labels", "{lab}", "--bone", "A=9", "-o", "x"], "label 9 of bone A is not in"),
         (["{ct}", "--threshold", "400", "-o", "x"], "at least one --seed"),
         (["{ct}", "--threshold", "400", "--seed", "1,2", "-o", "x"], "X,Y,Z"),

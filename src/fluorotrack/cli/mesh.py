@@ -2,7 +2,7 @@
 
 Usage::
 
-    fluorotrack mesh CT --labels LABELMAP --bone L1=31 --bone L2=30 -o DIR
+    fluorotrack mesh CT --labels LABELMAP --bone L1=31 --bone L2=vertebrae_L2 -o DIR
     fluorotrack mesh CT --threshold 250 --seed calcaneus=12.5,-40,88 -o DIR
     fluorotrack mesh --demo -o DIR          # T11, T12, L1, L2 of the real CT
 
@@ -48,7 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--labels", type=Path, metavar="LABELMAP",
                         help="label map on the CT's grid (one integer label per bone)")
     parser.add_argument("--bone", action="append", default=[], metavar="NAME=LABEL",
-                        help="a bone and its label in --labels (repeat)")
+                        help="a bone and its label in --labels, a number or a structure name "
+                        "of --structures (repeat)")
+    parser.add_argument("--structures", type=Path, metavar="CSV",
+                        help="label names (columns structure,id); default: structures.csv "
+                        "beside the label map")
     parser.add_argument("--threshold", type=float, metavar="HU",
                         help="lower HU threshold (with --seed)")
     parser.add_argument("--upper", type=float, metavar="HU",
@@ -67,17 +71,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="named landmarks per bone (world mm) and their recipe")
 
 
-def _parse_bones(items: list[str]) -> dict[str, int]:
+def _parse_bones(items: list[str], structures: Path | None) -> dict[str, int]:
+    names: dict[str, int] | None = None
     bones: dict[str, int] = {}
     for item in items:
         name, sep, label = item.partition("=")
-        name = name.strip()
-        if not sep or not name:
-            raise InputError(f"--bone {item}: expected NAME=LABEL, e.g. L1=31")
+        name, label = name.strip(), label.strip()
+        if not sep or not name or not label:
+            raise InputError(f"--bone {item}: expected NAME=LABEL, e.g. L1=31 or L1=vertebrae_L1")
         try:
             bones[name] = int(label)
+            continue
         except ValueError:
-            raise InputError(f"--bone {item}: label {label!r} is not an integer") from None
+            pass
+        if names is None:
+            if structures is None or not structures.is_file():
+                raise InputError(f"--bone {item}: label {label!r} is not an integer and no "
+                                 "structures CSV names it (--structures)")
+            from fluorotrack.models.segmentation import read_structures
+
+            names = read_structures(structures)
+        if label not in names:
+            raise InputError(f"{structures}: no structure {label!r} (for --bone {item})")
+        bones[name] = names[label]
     return bones
 
 
@@ -173,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("mesh: give either --labels with --bone, or --threshold with --seed")
         jobs: list[tuple[str, Any]] = []
         if args.labels is not None:
-            bones = _parse_bones(args.bone)
+            structures = args.structures or args.labels.parent / "structures.csv"
+            bones = _parse_bones(args.bone, structures)
             if not bones:
                 raise InputError("--labels: give at least one --bone NAME=LABEL")
             labels = read_volume(args.labels)
