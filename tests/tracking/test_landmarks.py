@@ -3,7 +3,11 @@ import trimesh
 
 from fluorotrack.geometry.transforms import apply_transform, make_transform
 from fluorotrack.models.bone import BoneModel
-from fluorotrack.tracking.landmarks import select_landmarks, silhouette_mask
+from fluorotrack.tracking.landmarks import (
+    select_landmarks,
+    select_landmarks_for_bones,
+    silhouette_mask,
+)
 
 
 def test_silhouette_of_a_sphere_is_a_disc(scene, images_at):
@@ -46,5 +50,9 @@ def test_landmarks_avoid_other_bones_and_flat_images(scene, images_at):
         covered = silhouette_mask(other, tf_other, cam)
         uv = np.round(cam.project(apply_transform(np.eye(4), lm))).astype(int)
         assert not covered[uv[:, 1], uv[:, 0]].any()
+    both = select_landmarks_for_bones({"B": bone, "O": other}, {"B": np.eye(4), "O": tf_other},
+                                      cams, images, sizes, names=["B"], n_landmarks=6)
+    assert list(both) == ["B"]
+    np.testing.assert_array_equal(both["B"], lm)
     flat = {n: np.full_like(im, 3000) for n, im in images.items()}
     assert select_landmarks(bone, np.eye(4), cams, flat, sizes).shape == (0, 3)

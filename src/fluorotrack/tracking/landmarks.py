@@ -32,7 +32,7 @@ The result is deterministic for given images and poses.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -130,6 +130,89 @@ def select_landmarks(
         little structure).
     """
     tf = np.asarray(tf_world_bone, dtype=np.float64)
+    responses = {n: _response(images[n], template_px[n]) for n in cameras}
+    own = {n: silhouette_mask(bone, tf, cam) for n, cam in cameras.items()}
+    other = {n: _union([silhouette_mask(b, t, cam) for b, t in (others or {}).values()],
+                       own[n].shape) for n, cam in cameras.items()}
+    return _select(bone, tf, cameras, responses, own, other, template_px,
+                   n_landmarks=n_landmarks, max_candidates=max_candidates, min_score=min_score)
+
+
+def select_landmarks_for_bones(
+    bones: Mapping[str, BoneModel],
+    poses: Mapping[str, np.ndarray],
+    cameras: Mapping[str, Camera],
+    images: Mapping[str, np.ndarray],
+    template_px: Mapping[str, int],
+    *,
+    names: Sequence[str] | None = None,
+    n_landmarks: int = 8,
+    max_candidates: int = 4000,
+    min_score: float = 0.05,
+) -> dict[str, np.ndarray]:
+    """Pick landmarks for several bones of one frame (:func:`select_landmarks` for each).
+
+    The corner response of each image and each bone's silhouette are computed once.
+
+    Parameters
+    ----------
+    bones : mapping of str to BoneModel
+        Bone models (at least those in ``poses``).
+    poses : mapping of str to (4, 4) array
+        Registered poses of the bones in view in this frame: each lowers the score of the
+        other bones' candidates it covers.
+    cameras, images, template_px
+        As in :func:`select_landmarks`.
+    names : sequence of str, optional
+        Bones to pick landmarks for (default: every bone in ``poses``).
+    n_landmarks, max_candidates, min_score
+        As in :func:`select_landmarks`.
+
+    Returns
+    -------
+    dict of str to (K, 3) ndarray
+        Landmarks per bone of ``names``.
+    """
+    responses = {n: _response(images[n], template_px[n]) for n in cameras}
+    masks = {b: {n: silhouette_mask(bones[b], poses[b], cam) for n, cam in cameras.items()}
+             for b in poses if b in bones}
+    out = {}
+    for name in poses if names is None else names:
+        bone = bones[name]
+        tf = np.asarray(poses[name], dtype=np.float64)
+        own = masks[name]
+        other = {n: _union([masks[b][n] for b in masks if b != name], own[n].shape)
+                 for n in cameras}
+        out[name] = _select(bone, tf, cameras, responses, own, other, template_px,
+                            n_landmarks=n_landmarks, max_candidates=max_candidates,
+                            min_score=min_score)
+    return out
+
+
+def _response(image: np.ndarray, size: int) -> np.ndarray:
+    return corner_response(image, block_size=max(3, int(size) // 2), sigma=1.0)
+
+
+def _union(masks: list[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
+    out = np.zeros(shape, dtype=np.float32)
+    for m in masks:
+        out[m] = 1.0
+    return out
+
+
+def _select(
+    bone: BoneModel,
+    tf: np.ndarray,
+    cameras: Mapping[str, Camera],
+    responses: Mapping[str, np.ndarray],
+    own: Mapping[str, np.ndarray],
+    other: Mapping[str, np.ndarray],
+    template_px: Mapping[str, int],
+    *,
+    n_landmarks: int,
+    max_candidates: int,
+    min_score: float,
+) -> np.ndarray:
     candidates = _candidates(bone, max_candidates)
     points = apply_transform(tf, candidates)
     score = np.full(candidates.shape[0], np.inf)
@@ -139,23 +222,19 @@ def select_landmarks(
         r = size // 2
         uv = cam.project(points)
         uv_views.append(uv)
-        response = corner_response(images[name], block_size=max(3, size // 2), sigma=1.0)
-        own = silhouette_mask(bone, tf, cam)
-        inside = response[own]
+        response = responses[name]
+        inside = response[own[name]]
         norm = float(np.percentile(inside, 99.0)) if inside.size else 0.0
         if norm <= 0:
             return np.zeros((0, 3))
-        other = np.zeros(own.shape, dtype=np.float32)
-        for other_bone, other_tf in (others or {}).values():
-            other = np.maximum(other, silhouette_mask(other_bone, other_tf, cam).astype(np.float32))
-        covered = cv2.boxFilter(other, -1, (size, size), normalize=True,
+        covered = cv2.boxFilter(other[name], -1, (size, size), normalize=True,
                                 borderType=cv2.BORDER_CONSTANT)
         iu = np.round(uv[:, 0]).astype(np.int64)
         iv = np.round(uv[:, 1]).astype(np.int64)
-        h, w = own.shape
+        h, w = response.shape
         ok = (iu - r >= 0) & (iv - r >= 0) & (iu + r <= w - 1) & (iv + r <= h - 1)
         view_score = np.zeros(candidates.shape[0])
-        ok[ok] &= other[iv[ok], iu[ok]] == 0
+        ok[ok] &= other[name][iv[ok], iu[ok]] == 0
         view_score[ok] = (
             np.minimum(response[iv[ok], iu[ok]] / norm, 1.0) * (1.0 - covered[iv[ok], iu[ok]])
         )

@@ -24,10 +24,10 @@ For each frame ``k`` of the run, in tracking order (forwards, or backwards with
    line of ``frames.jsonl``, both flushed and fsynced.
 
 Landmarks are the trial's (``[bones.NAME] landmarks``) or chosen automatically
-(:func:`~.landmarks.select_landmarks`) in the bone's first good frame, and written into that
-frame's record. All state carried from frame to frame (last good poses, score history,
-landmarks) is read back from the output on ``resume``; templates are always re-cut from the
-stored images at the stored poses. A resumed run therefore computes exactly what an
+(:func:`~.landmarks.select_landmarks_for_bones`) in the bone's first good frame, and
+written into that frame's record. All state carried from frame to frame (last good poses,
+score history, landmarks) is read back from the output on ``resume``; templates are always
+re-cut from the stored images at the stored poses. A resumed run therefore computes exactly what an
 uninterrupted one does.
 """
 
@@ -50,7 +50,7 @@ from fluorotrack.registration.solve import (
     RegistrationOptions,
     registrar_from_trial,
 )
-from fluorotrack.tracking.landmarks import select_landmarks
+from fluorotrack.tracking.landmarks import select_landmarks_for_bones
 from fluorotrack.tracking.output import TrackOutput
 from fluorotrack.tracking.predict import (
     TemplateOptions,
@@ -470,15 +470,14 @@ class Tracker:
             rows.append(PoseRow(k, name, tf, {"score": score, "status": verdict.status,
                                               "predictor": predictor[name]}))
         # Landmarks are chosen in a bone's first good frame, at the registered poses.
-        good_now = {n: r.tf_world_bone for n, r in ((r.bone, r) for r in rows)}
-        for name, st in state.items():
-            if st.landmarks is None and name in good_now and self.options.predictor == "template":
-                others = {o: (self.bones[o], t) for o, t in good_now.items() if o != name}
-                lm = select_landmarks(
-                    self.bones[name], good_now[name], self.cameras, images_k, self.template_px,
-                    others=others, n_landmarks=self.options.n_landmarks,
-                )
-                new_landmarks[name] = lm.tolist()
+        good_now = {r.bone: r.tf_world_bone for r in rows}
+        pick = [n for n, st in state.items() if st.landmarks is None and n in good_now]
+        if pick and self.options.predictor == "template":
+            chosen = select_landmarks_for_bones(
+                self.bones, good_now, self.cameras, images_k, self.template_px, names=pick,
+                n_landmarks=self.options.n_landmarks,
+            )
+            new_landmarks = {n: lm.tolist() for n, lm in chosen.items()}
         rec: dict[str, Any] = {
             "frame": int(k),
             "status": status,
