@@ -146,3 +146,21 @@ def test_hu_to_mu():
 def test_bad_volume_raises():
     with pytest.raises(InputError):
         render_drr(np.zeros((3, 3)), np.eye(4), _panel())
+
+
+def test_empty_space_skipping_is_exact():
+    rng = np.random.default_rng(4)
+    mu = np.zeros((37, 29, 23), dtype=np.float32)
+    for _ in range(12):  # sparse blobs, some at the volume's faces
+        i, j, k = rng.integers(0, [37, 29, 23])
+        mu[max(i - 1, 0) : i + 2, max(j - 1, 0) : j + 2, k : k + 1] = rng.uniform(0.1, 1.0)
+    rays = _panel(width=50, height=40, pitch=0.6, tilt_deg=3.0)
+    affine = _affine((0.7, 0.9, 1.3), (-12.0, -13.0, -14.0))
+    t = np.deg2rad(17)
+    tf = np.eye(4)
+    tf[:3, :3] = [[np.cos(t), 0, np.sin(t)], [0, 1, 0], [-np.sin(t), 0, np.cos(t)]]
+    full = np.ones((10, 8, 6), dtype=np.uint8)  # every block marked: no skipping
+    a = render_drr(mu, affine, rays, tf_world_volume=tf, occupancy=full)
+    b = render_drr(mu, affine, rays, tf_world_volume=tf)
+    assert a.max() > 0.1
+    np.testing.assert_array_equal(a, b)

@@ -39,6 +39,8 @@ def _trilinear(vol: np.ndarray, x: float, y: float, z: float) -> float:
 @numba.njit(cache=True, parallel=True)
 def cast_rays(
     vol: np.ndarray,
+    occupancy: np.ndarray,
+    block_shift: int,
     tf_index_world: np.ndarray,
     source: np.ndarray,
     pixel_to_ray: np.ndarray,
@@ -54,8 +56,11 @@ def cast_rays(
     The ray of pixel (u, v) runs from ``source`` to ``source + pixel_to_ray @ (u, v, 1)``
     (world mm). It is clipped to the volume's box ``[-0.5, n - 0.5]`` in index space and
     integrated by the midpoint rule with ``ceil(length / step_mm)`` equal steps.
-    Only pixels ``u0 <= u < u1``, ``v0 <= v < v1`` are visited.
+    Only pixels ``u0 <= u < u1``, ``v0 <= v < v1`` are visited. ``occupancy[b]`` is 0 for a
+    block of ``2**block_shift`` voxels per axis (indexed by the rounded sample position) whose
+    trilinear samples are all exactly 0: such samples are skipped (empty-space skipping, exact).
     """
+    nbi, nbj, nbk = occupancy.shape
     ni, nj, nk = vol.shape
     lo0 = -0.5
     lo1 = -0.5
@@ -119,7 +124,14 @@ def cast_rays(
             total = 0.0
             for s in range(n_steps):
                 t = t_near + (s + 0.5) * dt
-                total += _trilinear(vol, s0 + t * d0, s1 + t * d1, s2 + t * d2)
+                x = s0 + t * d0
+                y = s1 + t * d1
+                z = s2 + t * d2
+                bi = min(max(int(x + 0.5), 0) >> block_shift, nbi - 1)
+                bj = min(max(int(y + 0.5), 0) >> block_shift, nbj - 1)
+                bk = min(max(int(z + 0.5), 0) >> block_shift, nbk - 1)
+                if occupancy[bi, bj, bk]:
+                    total += _trilinear(vol, x, y, z)
             out[v, u] += total * (length / n_steps)
 
 

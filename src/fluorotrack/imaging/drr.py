@@ -10,7 +10,8 @@ still a projective camera: only ``pixel_to_ray`` changes).
 :func:`render_drr` integrates a volume of linear attenuation coefficients (1/mm) along the
 rays: each ray is clipped to the volume's box (voxel centres at integer indices, the box
 from -0.5 to n - 0.5 in each index), and sampled trilinearly with a step of half the
-smallest voxel spacing (midpoint rule). The volume may be placed anywhere by a rigid
+smallest voxel spacing (midpoint rule); samples in blocks of voxels that are all zero are
+skipped (exact: they would add 0). The volume may be placed anywhere by a rigid
 ``tf_world_volume`` (mm); the kernel then casts in the volume's own frame.
 :func:`render_spheres` adds the analytic chords of spheres (metal beads).
 """
@@ -20,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from fluorotrack.errors import InputError
 from fluorotrack.imaging import _drr_kernels
@@ -176,6 +178,25 @@ def pixel_box(rays: RayGeometry, points: np.ndarray, *, pad: int = 1) -> tuple[i
     return u0, u1, v0, v1
 
 
+#: Empty-space skipping blocks are ``2**BLOCK_SHIFT`` voxels per axis.
+BLOCK_SHIFT = 2
+
+
+def occupancy_blocks(mu: np.ndarray, block_shift: int = BLOCK_SHIFT) -> np.ndarray:
+    """Return a uint8 grid: 1 for each block of voxels that a trilinear sample may see non-zero.
+
+    A sample at index position ``x`` reads voxels ``floor(x)`` and ``floor(x) + 1``, within one
+    voxel of ``round(x)``; so a block is marked when any voxel within one voxel of it is
+    non-zero (the mask is dilated by one voxel before the block reduction).
+    """
+    nz = ndimage.maximum_filter(mu != 0, size=3, mode="nearest")
+    b = 1 << block_shift
+    pad = [(0, (-n) % b) for n in nz.shape]
+    nz = np.pad(nz, pad)
+    s = [n // b for n in nz.shape]
+    return nz.reshape(s[0], b, s[1], b, s[2], b).any(axis=(1, 3, 5)).astype(np.uint8)
+
+
 def render_drr(
     mu: np.ndarray,
     affine: np.ndarray,
@@ -184,6 +205,7 @@ def render_drr(
     tf_world_volume: np.ndarray | None = None,
     step_mm: float | None = None,
     out: np.ndarray | None = None,
+    occupancy: np.ndarray | None = None,
 ) -> np.ndarray:
     """Integrate attenuation along every pixel ray (Siddon-free, trilinear ray marching).
 
@@ -201,6 +223,8 @@ def render_drr(
         Sampling step along the rays, mm (default half the smallest voxel spacing).
     out : (height, width) array of float64, optional
         Accumulator to add into (line integrals add); allocated as zeros when omitted.
+    occupancy : array of uint8, optional
+        :func:`occupancy_blocks` of ``mu`` (pass it to save recomputing it per call).
 
     Returns
     -------
@@ -219,12 +243,15 @@ def render_drr(
         raise InputError("DRR output: expected a float64 array of shape (height, width)")
     if step_mm is None:
         step_mm = 0.5 * float(np.min(np.linalg.norm(affine[:3, :3], axis=0)))
+    if occupancy is None:
+        occupancy = occupancy_blocks(mu)
     tf_index_world = np.linalg.inv(affine) @ np.linalg.inv(tf)
     corners = volume_corners(mu.shape, affine) @ tf[:3, :3].T + tf[:3, 3]
     u0, u1, v0, v1 = pixel_box(rays, corners)
     if u1 > u0 and v1 > v0:
         _drr_kernels.cast_rays(
-            mu, np.ascontiguousarray(tf_index_world), rays.source,
+            mu, np.ascontiguousarray(occupancy, dtype=np.uint8), BLOCK_SHIFT,
+            np.ascontiguousarray(tf_index_world), rays.source,
             np.ascontiguousarray(rays.pixel_to_ray), u0, u1, v0, v1, float(step_mm), out,
         )
     return out
