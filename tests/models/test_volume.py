@@ -131,11 +131,18 @@ def test_read_errors(tmp_path):
 
 @pytest.mark.slow
 def test_real_ct_geometry(real_ct):
-    ct = read_volume(real_ct.ct)
     mask = read_volume(real_ct.mask)
-    assert ct.shape == (512, 512, 133) == mask.shape
-    np.testing.assert_allclose(ct.spacing, [0.703125, 0.703125, 2.5])
-    np.testing.assert_allclose(mask.affine, ct.affine)
+    assert mask.shape == (512, 512, 133)
+    np.testing.assert_allclose(mask.spacing, [0.703125, 0.703125, 2.5])
     # LPS, i towards the left, j anterior (flipped), k cranial.
-    np.testing.assert_allclose(ct.direction, np.diag([1.0, -1.0, 1.0]))
+    np.testing.assert_allclose(mask.direction, np.diag([1.0, -1.0, 1.0]))
+    np.testing.assert_allclose(mask.origin, [-166.0, 187.596878, -340.0], atol=1e-5)
     assert set(np.unique(mask.data)) >= {30, 31, 32, 33}
+    # The CT has the same grid (header only: reading its 35 MB of voxels adds nothing here).
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(real_ct.ct))
+    reader.ReadImageInformation()
+    assert reader.GetSize() == (512, 512, 133)
+    np.testing.assert_allclose(reader.GetSpacing(), mask.spacing)
+    np.testing.assert_allclose(reader.GetOrigin(), mask.origin)
+    np.testing.assert_allclose(np.reshape(reader.GetDirection(), (3, 3)), mask.direction)
