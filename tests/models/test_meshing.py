@@ -144,9 +144,10 @@ def test_isotropic_grid_and_target():
 
 def test_largest_component_kept():
     mask, affine = sphere_mask(8.0, (40, 40, 12), CT_SPACING)
-    mask[1:3, 1:3, 1:3] = True  # a separate speck
+    mask[1:3, 1:3, 1:3] = True  # two separate specks
+    mask[1:3, -3:-1, 1:3] = True
     vertices, faces, info = mesh_from_mask_with_info(mask, affine, target_faces=2000)
-    assert info["dropped_components"] == 1
+    assert info["dropped_components"] == 2
     assert check_mesh(vertices, faces).n_components == 1
 
 

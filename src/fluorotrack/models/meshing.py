@@ -200,12 +200,23 @@ def largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarr
     rows = np.concatenate([faces[:, 0], faces[:, 1]])
     cols = np.concatenate([faces[:, 1], faces[:, 2]])
     graph = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n_vert, n_vert))
-    n, labels = connected_components(graph, directed=False)
-    if n > 1:
-        face_label = labels[faces[:, 0]]
-        keep = np.argmax(np.bincount(face_label))
-        faces = faces[face_label == keep]
+    _, labels = connected_components(graph, directed=False)
+    face_label = labels[faces[:, 0]]
+    counts = np.bincount(face_label)
+    if np.count_nonzero(counts) > 1:
+        faces = faces[face_label == int(np.argmax(counts))]
     return remove_unused_vertices(vertices, faces)
+
+
+def count_surfaces(faces: np.ndarray) -> int:
+    """Return the number of pieces of a mesh (faces joined by shared vertices)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    n_vert = int(faces.max()) + 1
+    rows = np.concatenate([faces[:, 0], faces[:, 1]])
+    cols = np.concatenate([faces[:, 1], faces[:, 2]])
+    graph = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n_vert, n_vert))
+    _, labels = connected_components(graph, directed=False)
+    return int(np.unique(labels[faces[:, 0]]).size)
 
 
 #: Aggressiveness values of fast-simplification tried in turn for one decimation stage.
@@ -513,9 +524,8 @@ def mesh_from_mask_with_info(
     vertices = verts_idx.astype(np.float64) @ fine_affine[:3, :3].T + fine_affine[:3, 3]
     faces = faces.astype(np.int64)
     n_mc_faces = int(faces.shape[0])
-    n_before = faces.shape[0]
+    n_pieces_dropped = count_surfaces(faces) - 1
     vertices, faces = largest_component(vertices, faces)
-    n_pieces_dropped = int(n_before != faces.shape[0])
     if signed_volume(vertices, faces) < 0:
         faces = faces[:, ::-1].copy()
     if taubin_iterations > 0:
