@@ -1,6 +1,8 @@
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from fluorotrack.errors import InputError
@@ -136,3 +138,35 @@ def test_landmark_errors():
                - LANDMARKS["spinous_tip"], transverse_right=LANDMARKS["spinous_tip"])
     with pytest.raises(InputError, match="parallel"):
         landmark_frame(bad, VERTEBRA_RECIPE, np.zeros(3))
+
+
+_angles = st.floats(-180.0, 180.0, allow_nan=False)
+_shift = st.floats(-100.0, 100.0, allow_nan=False)
+
+
+def _rigid(angles, shift):
+    tf = np.eye(4)
+    tf[:3, :3] = Rotation.from_euler("zyx", angles, degrees=True).as_matrix()
+    tf[:3, 3] = shift
+    return tf
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.tuples(_angles, _angles, _angles), st.tuples(_shift, _shift, _shift))
+def test_frames_move_with_the_bone(angles, shift):
+    """A rigidly moved bone (with its landmarks / reference) gets the moved frame."""
+    tf = _rigid(angles, shift)
+    R, t = tf[:3, :3], tf[:3, 3]
+    moved = {k: R @ v + t for k, v in LANDMARKS.items()}
+    centroid = np.array([1.0, 2.0, 3.0])
+    np.testing.assert_allclose(
+        landmark_frame(moved, VERTEBRA_RECIPE, R @ centroid + t),
+        tf @ landmark_frame(LANDMARKS, VERTEBRA_RECIPE, centroid),
+        atol=1e-9,
+    )
+    v, f = _box((10.0, 30.0, 20.0), ROT, CENTRE)
+    np.testing.assert_allclose(
+        inertia_frame(v @ R.T + t, f, reference=R @ VERTEBRA_REFERENCE_LPS),
+        tf @ inertia_frame(v, f, reference=VERTEBRA_REFERENCE_LPS),
+        atol=1e-6,
+    )
