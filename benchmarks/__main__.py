@@ -14,6 +14,7 @@ import importlib
 import json
 import platform
 import resource
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -47,10 +48,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--smoke", action="store_true", help="tiny sizes, for the test suite")
     parser.add_argument("-o", "--output", type=Path, default=None,
                         help="results file (default benchmarks/results.json; smoke: none)")
+    parser.add_argument("--args", action="append", default=[], metavar="NAME=ARGS",
+                        help="extra arguments for one benchmark, e.g. 'track=--binning 4' "
+                        "(repeatable; recorded in the results)")
     args = parser.parse_args(argv)
+    extra: dict[str, list[str]] = {}
+    for item in args.args:
+        name, sep, rest = item.partition("=")
+        if not sep or not name:
+            parser.error(f"--args: expected NAME=ARGS, got {item!r}")
+        extra.setdefault(name, []).extend(shlex.split(rest))
     available = sorted(p.stem[len("bench_"):] for p in HERE.glob("bench_*.py"))
     names = args.names or available
-    unknown = [n for n in names if n not in available]
+    unknown = [n for n in [*names, *extra] if n not in available]
     if unknown:
         print(f"python -m benchmarks: error: unknown benchmark(s) {unknown}; "
               f"available: {available}", file=sys.stderr)
@@ -65,9 +75,11 @@ def main(argv: list[str] | None = None) -> int:
         module = importlib.import_module(f"benchmarks.bench_{name}")
         print(f"== {name} ==", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
-        sub_argv = ["--smoke"] if args.smoke else []
+        sub_argv = (["--smoke"] if args.smoke else []) + extra.get(name, [])
         res = module.main(sub_argv)
         results["benchmarks"][name] = {"wall_s": time.perf_counter() - t0, **(res or {})}
+        if extra.get(name):
+            results["benchmarks"][name]["argv"] = " ".join(sub_argv)
     results["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     flat: dict = {}
     _flatten("", results["benchmarks"], flat)

@@ -145,3 +145,68 @@ def test_settings_are_checked() -> None:
         DemoSettings(dynamic_frames=0)
     assert QUICK.binning == 8
     assert "672 x 552" in DemoSettings().describe()
+
+
+@pytest.fixture(scope="module")
+def quick_demo(tmp_path_factory, demo_meshes_dir: Path):
+    """The demo at its smoke setting (--quick), meshes seeded from the session cache."""
+    import shutil
+
+    from fluorotrack.demo import run_demo
+
+    out = tmp_path_factory.mktemp("demo")
+    shutil.copytree(demo_meshes_dir, out / "meshes")
+    lines: list[str] = []
+    run = run_demo(out, QUICK, log=lines.append)
+    return run, lines
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_quick_demo_end_to_end(quick_demo) -> None:
+    from fluorotrack.demo import command_available
+
+    run, lines = quick_demo
+    status = {n: o.status for n, o in run.outcomes.items()}
+    assert status["mesh"] == "reused" or status["mesh"] == "done"
+    assert "failed" not in status.values(), [(n, o.message) for n, o in run.outcomes.items()
+                                             if o.status == "failed"]
+    for name in ("fetch", "simulate-calibration", "simulate-static", "simulate-dynamic",
+                 "simulate-single"):
+        assert run.outcomes[name].ok, name
+    # A step is "unavailable" exactly when its command is not in this version.
+    command_of = {"calibrate": "calibrate", "register-static": "register",
+                  "register-single": "register", "track-dynamic": "track"}
+    for step, command in command_of.items():
+        assert (status[step] == "unavailable") == (not command_available(command)), step
+    html = run.index.read_text(encoding="utf-8")
+    assert "fluorotrack demo" in html
+    if status["evaluate-dynamic"] == "done":
+        assert "Table 2" in run.tables["dynamic"]
+        assert "Table 2" in html
+    if status["report-dynamic"] == "done":
+        report = run.out_dir / "reports" / "spine4-dynamic" / "index.html"
+        assert report.is_file()
+        assert "reports/spine4-dynamic/index.html" in html
+    if status["calibrate"] == "done":
+        diff = run.outcomes["cameras-dynamic"].data["camera_difference_px"]
+        assert max(diff.values()) < 2.0
+        trial = run.out_dir / "trials" / "spine4-dynamic" / "trial.calibrated.toml"
+        assert trial.is_file()
+    doc = json.loads((run.out_dir / "demo.json").read_text())
+    assert doc["settings"] == QUICK.to_dict()
+
+
+@pytest.mark.slow
+def test_quick_demo_rerun_reuses_everything(quick_demo) -> None:
+    from fluorotrack.demo import run_demo
+
+    run, _ = quick_demo
+    lines: list[str] = []
+    again = run_demo(run.out_dir, QUICK, log=lines.append)
+    for name, first in run.outcomes.items():
+        if first.ok:
+            assert again.outcomes[name].status == "reused", name
+        else:
+            assert again.outcomes[name].status == first.status, name
+    assert again.seconds < 30

@@ -139,6 +139,9 @@ class StepOutcome:
         ``skipped`` (a step it needs did not finish).
     seconds : float
         Wall time of the run (for ``reused``: of the original run).
+    cpu_seconds : float
+        CPU time of this process (all threads) during the run: on a machine shared with
+        other work this, divided by the cores, estimates the wall time on an idle machine.
     message : str
     data : dict
         The step's summary (JSON-able).
@@ -152,6 +155,7 @@ class StepOutcome:
     message: str = ""
     data: dict[str, Any] = field(default_factory=dict)
     outputs: list[str] = field(default_factory=list)
+    cpu_seconds: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -194,6 +198,7 @@ class StepStore:
             "key": key,
             "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
             "seconds": outcome.seconds,
+            "cpu_seconds": outcome.cpu_seconds,
             "outputs": outcome.outputs,
             "data": outcome.data,
         }
@@ -210,6 +215,17 @@ class StepStore:
         tmp = self.path.with_name(self.path.name + ".tmp")
         tmp.write_text(json.dumps(_jsonable(doc), indent=2) + "\n", encoding="utf-8")
         os.replace(tmp, self.path)
+
+
+def _where(exc: BaseException) -> str:
+    """Return ``module:line`` of the innermost fluorotrack frame of an exception."""
+    import traceback
+
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if "fluorotrack" in f.filename]
+    if not frames:
+        return "?"
+    f = frames[-1]
+    return f"{Path(f.filename).name}:{f.lineno}"
 
 
 def _jsonable(obj: Any) -> Any:
@@ -335,6 +351,7 @@ def run_steps(
         if rec is not None:
             outcomes[step.name] = StepOutcome(
                 step.name, "reused", seconds=float(rec.get("seconds", 0.0)),
+                cpu_seconds=float(rec.get("cpu_seconds", 0.0)),
                 message=f"finished {rec.get('finished', '?')}", data=rec.get("data", {}),
                 outputs=list(rec.get("outputs", [])))
             log(f"{head}: reused (finished {rec.get('finished', '?')} in "
@@ -347,7 +364,7 @@ def run_steps(
                 shutil.rmtree(path)
             elif path.exists():
                 path.unlink()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             data, outputs = step.action()
         except StepUnavailable as exc:
@@ -361,13 +378,16 @@ def run_steps(
             log(f"{head}: FAILED: {outcomes[step.name].message}")
             continue
         except Exception as exc:  # noqa: BLE001 - one broken step must not stop the demo
+            first = (str(exc).strip().splitlines() or [""])[0][:200]
             outcomes[step.name] = StepOutcome(step.name, "failed",
                                               seconds=time.perf_counter() - t0,
-                                              message=f"{type(exc).__name__}: {exc}")
+                                              message=f"{type(exc).__name__}: {first} "
+                                              f"(in {_where(exc)})")
             log(f"{head}: FAILED: {outcomes[step.name].message}")
             continue
         outcome = StepOutcome(step.name, "done", seconds=time.perf_counter() - t0,
-                              data=_jsonable(data), outputs=[str(p) for p in outputs])
+                              data=_jsonable(data), outputs=[str(p) for p in outputs],
+                              cpu_seconds=time.process_time() - c0)
         outcomes[step.name] = outcome
         store.save(step.name, key, outcome)
         log(f"{head}: done in {outcome.seconds:.1f} s")
@@ -476,12 +496,13 @@ def _camera_check(trial_toml: Path, calibrated_toml: Path) -> dict[str, float]:
 
     true, cal = load_trial(trial_toml), load_trial(calibrated_toml)
     points = []
-    for bone in true.load_bones().values():
-        points.append(bone.vertices[:: max(1, len(bone.vertices) // 200)])
+    for name, bone in true.load_bones().items():
+        pts = bone.vertices[:: max(1, len(bone.vertices) // 200)]
+        tf = true.bones[name].initial_pose
+        if tf is not None:
+            pts = pts @ tf[:3, :3].T + tf[:3, 3]
+        points.append(pts)
     pts = np.vstack(points)
-    tfs = [s.initial_pose for s in true.bones.values() if s.initial_pose is not None]
-    if tfs:
-        pts = pts @ tfs[0][:3, :3].T + tfs[0][:3, 3]
     out = {}
     for name, cam in true.cameras.items():
         d = np.linalg.norm(cam.project(pts) - cal.cameras[name].project(pts), axis=1)
@@ -592,8 +613,9 @@ class DemoRun:
             "output": str(self.out_dir), "settings": self.settings.to_dict(),
             "seconds": self.seconds, "budget_s": BUDGET_S,
             "index": str(self.index) if self.index else None,
-            "steps": {n: {"status": o.status, "seconds": o.seconds, "message": o.message,
-                          "data": o.data} for n, o in self.outcomes.items()},
+            "steps": {n: {"status": o.status, "seconds": o.seconds,
+                          "cpu_seconds": o.cpu_seconds, "message": o.message, "data": o.data}
+                      for n, o in self.outcomes.items()},
         })
 
 
@@ -707,8 +729,8 @@ def run_demo(
     return run
 
 
-def timing_rows(run: DemoRun) -> list[tuple[str, str, str, str]]:
-    """Rows (step, status, seconds, note) of the demo's timing table."""
+def timing_rows(run: DemoRun) -> list[tuple[str, str, str, str, str]]:
+    """Rows (step, status, wall seconds, CPU seconds, note) of the demo's timing table."""
     rows = []
     for name, o in run.outcomes.items():
         note = o.message
@@ -726,7 +748,7 @@ def timing_rows(run: DemoRun) -> list[tuple[str, str, str, str]]:
             diff = o.data["camera_difference_px"]
             note = "calibrated vs true P: " + ", ".join(f"{c} {v:.3f} px" for c, v in
                                                         diff.items())
-        rows.append((name, o.status, f"{o.seconds:.1f}", note))
+        rows.append((name, o.status, f"{o.seconds:.1f}", f"{o.cpu_seconds:.1f}", note))
     return rows
 
 
@@ -736,6 +758,7 @@ def write_demo_index(run: DemoRun) -> Path:
 
     out = run.out_dir
     total = sum(o.seconds for o in run.outcomes.values())
+    cpu = sum(o.cpu_seconds for o in run.outcomes.values())
     page = Page(
         title="fluorotrack demo: spine T11-L2 from simulated biplanar fluoroscopy of a real CT",
         intro=[
@@ -745,12 +768,14 @@ def write_demo_index(run: DemoRun) -> Path:
             ("cameras", "calibrated by `fluorotrack calibrate` from the calibration images"
              if command_available("calibrate") else "the simulator's true cameras "
              "(`fluorotrack calibrate` is not available in this version)"),
-            ("time of the steps", f"{total:.0f} s (this run {run.seconds:.0f} s; budget "
-                                  f"{BUDGET_S // 60} min on 2 cores)"),
+            ("time of the steps", f"{total:.0f} s wall, {cpu:.0f} s CPU (this run "
+                                  f"{run.seconds:.0f} s; budget {BUDGET_S // 60} min on 2 "
+                                  "cores)"),
         ],
     )
-    grid = ["| step | status | seconds | note |", "|---|---|---|---|"]
-    grid += [f"| {a} | {b} | {c} | {d.replace('|', '/')} |" for a, b, c, d in timing_rows(run)]
+    grid = ["| step | status | wall s | CPU s | note |", "|---|---|---|---|---|"]
+    grid += [f"| {a} | {b} | {c} | {d} | {e.replace('|', '/')} |"
+             for a, b, c, d, e in timing_rows(run)]
     page.sections.append(Section("Steps", markdown_to_html("\n".join(grid) + "\n")))
     titles = {"static": "Static trial (spine4-static) vs the paper's Table 1",
               "single": "Unarticulated L1 (single-L1) vs the paper's Table 1",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -78,15 +79,17 @@ def run(args: argparse.Namespace) -> int:
         console.rule(titles.get(role, TRIALS[role]))
         console.print(Markdown(md))
     grid = Table(title="steps", show_edge=False)
-    for col in ("step", "status", "seconds", "note"):
-        grid.add_column(col, justify="right" if col == "seconds" else "left")
+    for col in ("step", "status", "wall s", "CPU s", "note"):
+        grid.add_column(col, justify="right" if col.endswith(" s") else "left")
     for row in timing_rows(run_):
         grid.add_row(*row)
     console.print(grid)
     total = sum(o.seconds for o in run_.outcomes.values())
+    cpu = sum(o.cpu_seconds for o in run_.outcomes.values())
     reused = sum(o.status == "reused" for o in run_.outcomes.values())
     info(f"this run: {run_.seconds:.0f} s ({reused} step(s) re-used from an earlier run); "
-         f"all steps together: {total:.0f} s (budget {BUDGET_S} s)")
+         f"all steps together: {total:.0f} s wall, {cpu:.0f} s CPU (budget {BUDGET_S} s "
+         f"on {os.cpu_count()} core(s))")
     missing = [n for n, o in run_.outcomes.items() if not o.ok]
     if missing:
         info(f"[yellow]not done:[/] {', '.join(missing)} (see the steps table)")
