@@ -112,6 +112,14 @@ class RegistrationOptions:
         Pairs farther apart than this (bounding spheres, initial poses) are skipped.
     antialias : bool
         Draw contours anti-aliased (sub-pixel).
+    pyramid : bool
+        Coarse-to-fine smoothing tied to the step schedule: while BFGS runs with step
+        ``h`` (mm), ``F`` is blurred by a Gaussian of ``pyramid_scale * h * px_per_mm``
+        pixels (``px_per_mm``: focal length over the source-to-bone distance, mean over
+        bones and cameras), so that coarse steps see a wide basin and fine steps a sharp
+        one. Off in the paper's method.
+    pyramid_scale : float
+        Blur per mm of step, in units of the projected millimetre.
     """
 
     mu: float = 1000.0
@@ -135,6 +143,8 @@ class RegistrationOptions:
     sdf_spacing: float = 0.5
     pair_slack_mm: float = 10.0
     antialias: bool = True
+    pyramid: bool = False
+    pyramid_scale: float = 0.5
 
     def __post_init__(self) -> None:
         self.steps = tuple(float(s) for s in self.steps)
@@ -414,8 +424,13 @@ class FrameRegistrar:
         width = max(c.width for c in self.cameras.values())
         return scaled_length(PAPER_MIN_CONTOUR_PX, width)
 
-    def similarity(self, prepared: PreparedFrame, initial: list[np.ndarray]) -> EdgeSimilarity:
-        """Return the Eq. (1) term for this frame, its ROIs fixed by the initial poses."""
+    def similarity(
+        self, prepared: PreparedFrame, initial: list[np.ndarray], *, blur_px: float = 0.0
+    ) -> EdgeSimilarity:
+        """Return the Eq. (1) term for this frame, its ROIs fixed by the initial poses.
+
+        ``blur_px > 0`` blurs ``F`` by that Gaussian sigma (the pyramid's stages).
+        """
         opt = self.options
         gradient = opt.similarity == "gradient"
         if gradient and prepared.gradients is None:
@@ -425,10 +440,19 @@ class FrameRegistrar:
             self.cameras, list(self.bones.values()), initial,
             min_contour_px=self._min_contour(), dilations=opt.dilations,
             roi_margin_px=opt.roi_margin_px, roi_margin_frac=opt.roi_margin_frac,
-            edge_sigma=opt.edge_sigma if opt.similarity == "gaussian" else 0.0,
+            edge_sigma=blur_px if blur_px > 0 else (
+                opt.edge_sigma if opt.similarity == "gaussian" else 0.0),
             antialias=opt.antialias, ramp=opt.dilation_profile == "ramp",
             binarize=not gradient, zero_mean=gradient,
         )
+
+    def _px_per_mm(self, centres: list[np.ndarray]) -> float:
+        values = []
+        for cam in self.cameras.values():
+            K, _, _ = cam.krt()
+            for c in centres:
+                values.append(0.5 * (K[0, 0] + K[1, 1]) / np.linalg.norm(c - cam.source_position))
+        return float(np.mean(values))
 
     def _pairs(self, sim: EdgeSimilarity, initial: list[np.ndarray]) -> list[tuple[int, int]]:
         from fluorotrack.models.sdf import bounding_sphere
@@ -483,6 +507,7 @@ class FrameRegistrar:
         centres = [tf[:3, :3] @ b.centroid + tf[:3, 3] for tf, b in zip(tf0, bones, strict=True)]
         radius = np.array([self._radius[n] for n in names])
         sim = self.similarity(prepared, tf0)
+        current = [sim]
         opt = self.options
         use_pen = opt.use_penalty and len(bones) > 1 and opt.mu > 0
         pairs = self._pairs(sim, tf0) if use_pen else []
@@ -509,23 +534,40 @@ class FrameRegistrar:
 
         def objective(x: np.ndarray) -> float:
             tfs = poses_of(x)
-            total = sum(sim.score(i, tfs[i]) for i in range(len(bones)))
+            total = sum(current[0].score(i, tfs[i]) for i in range(len(bones)))
             total -= 2.0 * opt.mu * sum(depth(tfs, a, b) for a, b in pairs)
             return -total
 
         def block_objective(x: np.ndarray, i: int) -> float:
             tfs = poses_of(x, only=i)
-            value = sim.score(i, tfs[i])
+            value = current[0].score(i, tfs[i])
             value -= 2.0 * opt.mu * sum(depth(tfs, a, b) for a, b in partners[i])
             return -value
 
         x0 = np.zeros(6 * len(bones))
         initial_objective = -objective(x0)
-        res = fd_bfgs(
-            objective, x0, steps=opt.steps, block_fun=block_objective, block_size=6,
-            max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
-            max_step=opt.max_step,
-        )
+        if not opt.pyramid:
+            res = fd_bfgs(
+                objective, x0, steps=opt.steps, block_fun=block_objective, block_size=6,
+                max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
+                max_step=opt.max_step,
+            )
+        else:
+            px_per_mm = self._px_per_mm(centres)
+            x, stages, its, evals = x0, [], 0, 0
+            for h in opt.steps:
+                blur = opt.pyramid_scale * h * px_per_mm
+                current[0] = self.similarity(prepared, tf0, blur_px=blur)
+                res = fd_bfgs(
+                    objective, x, steps=(h,), block_fun=block_objective, block_size=6,
+                    max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
+                    max_step=opt.max_step,
+                )
+                x, its, evals = res.x, its + res.iterations, evals + res.evaluations
+                stages += [{**st, "blur_px": blur} for st in res.stages]
+            current[0] = sim
+            res.x, res.iterations, res.evaluations, res.stages = x, its, evals, stages
+            res.fun = objective(x)
         tfs = poses_of(res.x)
         poses = {n: tfs[i] for i, n in enumerate(names)}
         cam_scores = {n: sim.camera_scores(i, tfs[i]) for i, n in enumerate(names)}
