@@ -54,8 +54,8 @@ def info(message: str) -> None:
 def progress(description: str, total: int | None, *, unit: str = "frames") -> Iterator[Any]:
     """Yield a function ``advance(n=1, **fields)`` that moves a rich progress bar on stderr.
 
-    The bar shows the count, the rate in ``unit``/s and the ETA. It is drawn only when
-    stderr is a terminal; otherwise nothing is printed per step.
+    The bar shows the count, the rate in ``unit``/s and the ETA. On a terminal it is redrawn
+    live; when stderr is not a terminal, rich prints only the bar's final state once.
     """
     columns = [
         TextColumn("[bold]{task.description}"),

@@ -29,7 +29,11 @@ def edge_face_adjacency(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     half = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
     owner = np.tile(np.arange(n_faces), 3)
     half_sorted = np.sort(half, axis=1)
-    edges, inverse = np.unique(half_sorted, axis=0, return_inverse=True)
+    # One integer key per edge: a 1-D unique is ~10x faster than unique(axis=0).
+    n_vertices = int(faces.max()) + 1 if faces.size else 1
+    keys = half_sorted[:, 0] * n_vertices + half_sorted[:, 1]
+    unique_keys, inverse = np.unique(keys, return_inverse=True)
+    edges = np.stack([unique_keys // n_vertices, unique_keys % n_vertices], axis=1)
     inverse = inverse.ravel()
     order = np.argsort(inverse, kind="stable")
     inv_sorted = inverse[order]
