@@ -56,7 +56,7 @@ def test_rigid_parts_of_motion():
     bones = _stack()
     centroids = np.array([b.centroid for b in bones])
     motions, _, _ = make_motion("fast", 8, centroids, seed=0,
-                                settings=MotionSettings(joint_deg=0.0))
+                                settings=MotionSettings(joint_deg=0.0, joint_gap_mm=0.0))
     # without joint motion all bones move together
     np.testing.assert_allclose(motions[:, 0], motions[:, 2], atol=1e-9)
     root = motions[:, -1]
@@ -83,6 +83,14 @@ def test_joint_rotates_about_the_midpoint():
     joint = np.array([0, 0, 10.0, 1])
     np.testing.assert_allclose(m[0] @ joint, joint, atol=1e-12)
     np.testing.assert_allclose(m[1], np.eye(4), atol=1e-12)
+
+
+def test_joint_gap_distracts_along_the_centroid_line():
+    centroids = np.array([[0, 0, 20.0], [0, 0, 0.0], [0, 0, -20.0]])
+    m = chain_motions(centroids, np.zeros(6), np.zeros((2, 3)), joint_gap_mm=1.5)
+    np.testing.assert_allclose(m[2], np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(m[1][:3, 3], [0, 0, 1.5], atol=1e-12)
+    np.testing.assert_allclose(m[0][:3, 3], [0, 0, 3.0], atol=1e-12)
 
 
 def test_perturb_pose_has_the_requested_size():

@@ -5,8 +5,9 @@ A motion gives, per frame, one world motion ``M`` per bone; the bone's pose is
 acts in world coordinates). The bones form a chain in the order given (e.g. T11, T12,
 L1, L2); the last bone is the root: it follows the global motion ``G`` alone, and each
 bone above follows its lower neighbour plus a small rotation ``J`` about the joint centre
-between them (the midpoint of the two centroids at rest), so that the joints open and close
-without crushing the discs: ``M_root = G``, ``M_k = M_{k+1} @ J_k``.
+between them (the midpoint of the two centroids at rest) and a constant distraction of
+``joint_gap_mm`` along the line of the centroids, so that the joints open and close without
+crushing the discs: ``M_root = G``, ``M_k = M_{k+1} @ J_k``.
 
 Kinds:
 
@@ -48,6 +49,11 @@ class MotionSettings:
         Largest global offset per axis in ``static`` poses.
     joint_deg : float
         Largest joint angle (flexion; lateral bending and axial rotation use half).
+    joint_gap_mm : float
+        Distraction of every joint (the upper bone moved away from the lower one along the
+        line of their centroids), constant over the trial: the CT's neighbouring vertebrae
+        touch (facets, smoothed label boundaries), so without it any rotation would make
+        them interpenetrate.
     dynamic_mm, dynamic_deg : float
         Global sway amplitude of ``dynamic``.
     fast_mm, fast_deg : tuple of float
@@ -59,6 +65,7 @@ class MotionSettings:
     static_mm: float = 10.0
     static_deg: float = 10.0
     joint_deg: float = 3.0
+    joint_gap_mm: float = 1.5
     dynamic_mm: float = 8.0
     dynamic_deg: float = 6.0
     fast_mm: tuple[float, float] = (6.0, 10.0)
@@ -135,6 +142,7 @@ def chain_motions(
     joint_angles_deg: np.ndarray,
     *,
     joint_axes: np.ndarray | None = None,
+    joint_gap_mm: float = 0.0,
 ) -> np.ndarray:
     """World motions of a chain of bones for one frame.
 
@@ -148,6 +156,8 @@ def chain_motions(
         Angles of joint k (between bones k and k + 1) about the joint axes.
     joint_axes : (3, 3) array, optional
         Rows: flexion, lateral bending and axial axes (default world x, y, z).
+    joint_gap_mm : float
+        Distraction of each joint along the line from the lower to the upper centroid.
 
     Returns
     -------
@@ -162,7 +172,9 @@ def chain_motions(
     for k in range(n - 2, -1, -1):
         centre = 0.5 * (centroids[k] + centroids[k + 1])
         rv = np.deg2rad(joint_angles_deg[k]) @ axes
-        out[k] = out[k + 1] @ _rigid(rv, np.zeros(3), centre)
+        axis = centroids[k] - centroids[k + 1]
+        gap = joint_gap_mm * axis / max(np.linalg.norm(axis), 1e-12)
+        out[k] = out[k + 1] @ _rigid(rv, gap, centre)
     return out
 
 
@@ -214,7 +226,8 @@ def make_motion(
     limit = max(settings.max_penetration_mm, rest)
 
     def frame(f: int, scale: float) -> tuple[np.ndarray, float]:
-        m = chain_motions(centroids, globals_[f], joints[f] * scale)
+        m = chain_motions(centroids, globals_[f], joints[f] * scale,
+                          joint_gap_mm=settings.joint_gap_mm)
         if penetration is None or n_bones < 2:
             return m, 0.0
         return m, float(penetration(m))

@@ -75,6 +75,8 @@ class SimulationOptions:
         ``limb`` or ``thorax`` (default: the preset's).
     limb_radius_mm : float
         Tissue kept around the bones in the ``limb`` field.
+    bone_gain : float
+        Bone gain of :func:`fluorotrack.imaging.drr.hu_to_mu` (contrast of bone).
     markers : bool
         Fix 4 steel beads on every moving bone.
     calibration : bool
@@ -93,6 +95,7 @@ class SimulationOptions:
     initial_error: tuple[float, float] = (2.0, 2.0)
     fov: str | None = None
     limb_radius_mm: float = 40.0
+    bone_gain: float = 3.0
     markers: bool = False
     calibration: bool = True
     geometry: BiplaneGeometry = field(default_factory=BiplaneGeometry)
@@ -448,6 +451,7 @@ def simulate(
         "no_contrast": soft_organ_labels(ct_paths.structures),
         "fov": fov,
         "limb_radius_mm": float(options.limb_radius_mm),
+        "bone_gain": float(options.bone_gain),
     }
     scene_key = _key([CT_FILES["cxr.nii.gz"][1], CT_FILES["mask.nii.gz"][1], scene_args,
                       code_version()])
