@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fix 4 steel beads (1.5 mm) on every moving bone")
     parser.add_argument("--photons", type=float, default=None,
                         help="unattenuated quanta per pixel (default 2e4)")
+    parser.add_argument("--bone-gain", type=float, default=None,
+                        help="factor on bone attenuation above 150 HU (default 3)")
     parser.add_argument("--no-calibration", action="store_true",
                         help="skip the calibration folder")
     parser.add_argument("--meshes", type=Path, default=None,
@@ -67,6 +69,10 @@ def run(args: argparse.Namespace) -> int:
         if args.photons <= 0:
             raise InputError(f"--photons: must be > 0, got {args.photons}")
         overrides["photons"] = args.photons
+    if args.bone_gain is not None:
+        if args.bone_gain < 1:
+            raise InputError(f"--bone-gain: must be >= 1, got {args.bone_gain}")
+        overrides["bone_gain"] = args.bone_gain
     if args.meshes is not None:
         overrides["meshes"] = str(args.meshes)
     options = with_overrides(SimulationOptions(preset=args.preset), **overrides)
