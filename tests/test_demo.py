@@ -147,6 +147,65 @@ def test_settings_are_checked() -> None:
     assert "672 x 552" in DemoSettings().describe()
 
 
+def _tiny_trial(root: Path) -> Path:
+    """A one-bone, two-camera, one-frame trial (an icosphere, flat images)."""
+    import numpy as np
+    import trimesh
+
+    from fluorotrack.geometry.camera import projection_from_krt
+    from fluorotrack.io.images import write_tiff16
+    from fluorotrack.io.meshes import write_mesh
+    from fluorotrack.io.trial import write_trial
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    mesh = write_mesh(root / "meshes" / "A.stl", sphere.vertices * 10.0, sphere.faces)
+    k = np.array([[1600.0, 0, 64], [0, 1600.0, 64], [0, 0, 1]])
+    cams = {}
+    for name, yaw in (("cam1", -0.6), ("cam2", 0.6)):
+        c, s = np.cos(yaw), np.sin(yaw)
+        r = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+        cams[name] = projection_from_krt(k, r, np.array([0.0, 0.0, 800.0]))
+        write_tiff16(root / "images" / name / "0000.tif", np.full((128, 128), 1000, np.uint16))
+    return write_trial(root, {
+        "name": "tiny",
+        "cameras": {n: {"images": root / "images" / n, "projection": P}
+                    for n, P in cams.items()},
+        "bones": {"A": {"mesh": mesh, "initial_pose": np.eye(4)}},
+    })
+
+
+def test_calibrated_trial_replaces_only_the_cameras(tmp_path: Path) -> None:
+    import numpy as np
+
+    from fluorotrack.demo import _camera_check, write_calibrated_trial
+    from fluorotrack.io.trial import load_trial
+
+    toml = _tiny_trial(tmp_path / "trial")
+    true = load_trial(toml)
+    shift = np.array([[1, 0, 0.5], [0, 1, 0], [0, 0, 1]])  # 0.5 px along u in cam2
+    calibrated = {"cam1": {"projection": true.cameras["cam1"].P.tolist()},
+                  "cam2": {"projection": (shift @ true.cameras["cam2"].P).tolist(),
+                           "trapezoid": np.eye(3).tolist()}}
+    cams_json = tmp_path / "cameras.json"
+    cams_json.write_text(json.dumps({"cameras": calibrated}))
+    out = write_calibrated_trial(toml, cams_json)
+    assert out == toml.with_name("trial.calibrated.toml")
+    cal = load_trial(out)
+    assert list(cal.cameras) == ["cam1", "cam2"]
+    np.testing.assert_allclose(cal.cameras["cam1"].P / cal.cameras["cam1"].P[2, 3],
+                               true.cameras["cam1"].P / true.cameras["cam1"].P[2, 3])
+    assert cal.camera_settings["cam2"].trapezoid is not None
+    assert cal.camera_settings["cam1"].trapezoid is None
+    assert cal.frames["cam1"].path == true.frames["cam1"].path
+    assert cal.bones["A"].mesh == true.bones["A"].mesh
+    diff = _camera_check(toml, out)
+    assert diff["cam1"] == pytest.approx(0.0, abs=1e-9)
+    assert diff["cam2"] == pytest.approx(0.5, abs=1e-6)
+    cams_json.write_text(json.dumps({"cameras": {"cam1": calibrated["cam1"]}}))
+    with pytest.raises(InputError, match="no calibrated camera for cam2"):
+        write_calibrated_trial(toml, cams_json)
+
+
 @pytest.fixture(scope="module")
 def quick_demo(tmp_path_factory, demo_meshes_dir: Path):
     """The demo at its smoke setting (--quick), meshes seeded from the session cache."""

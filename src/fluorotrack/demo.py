@@ -3,11 +3,10 @@
 :func:`run_demo` drives the same code paths a user runs, in this order:
 
 1. ``fetch``: the real CT (:func:`fluorotrack.data.fetch_ct`, cached).
-2. ``mesh``: T11, T12, L1, L2 with anatomical frames (:func:`fluorotrack.models.demo.demo_results`,
-   what ``fluorotrack mesh --demo`` runs).
-3. ``simulate-*``: the presets ``calibration``, ``spine4-static``, ``spine4-dynamic`` and
-   ``single-L1`` (:func:`fluorotrack.simulate.trial.simulate`, what ``fluorotrack simulate``
-   runs), at the demo's binning and frame counts.
+2. ``mesh``: T11, T12, L1, L2 with anatomical frames (``fluorotrack mesh --demo``).
+3. ``simulate-*``: ``fluorotrack simulate`` of the presets ``calibration``,
+   ``spine4-static``, ``spine4-dynamic`` and ``single-L1``, at the demo's binning and frame
+   counts.
 4. ``calibrate``: ``fluorotrack calibrate`` on the calibration images; its cameras replace the
    simulator's true ones in a ``trial.calibrated.toml`` written beside each ``trial.toml``
    (so that the trial's relative paths still hold). Every later step reads that file.
@@ -406,13 +405,14 @@ def _fetch() -> tuple[dict[str, Any], list[Path]]:
 
 
 def _mesh(out: Path) -> tuple[dict[str, Any], list[Path]]:
-    from fluorotrack.models.demo import demo_results
-
-    results = demo_results(out, quiet=True)
-    data = {name: res.to_json() for name, res in results.items()}
+    summary = run_command(["mesh", "--demo", "-o", str(out)])
+    bones = summary.get("bones") or []
+    if not bones:
+        raise FluorotrackError(f"{out}: `fluorotrack mesh --demo --json` listed no bones")
+    data = {"bones": bones, "png": summary.get("png")}
     outputs = [out / "demo-meshes.json"]
-    for res in results.values():
-        outputs += [res.mesh_path, res.frame_path]
+    if summary.get("png"):
+        outputs.append(Path(summary["png"]))
     return data, outputs
 
 
@@ -802,6 +802,8 @@ def write_demo_index(run: DemoRun) -> Path:
         page.sections.append(Section("Joint angles and overlays", figures_html(out, figs)))
     previews = [(out / "trials" / p / "preview.png", f"{p}: frame 0 with truth outlines")
                 for p in TRIALS.values() if (out / "trials" / p / "preview.png").is_file()]
+    if (out / "meshes" / "meshes.png").is_file():
+        previews.insert(0, (out / "meshes" / "meshes.png", "bone models from the CT"))
     if previews:
         page.sections.append(Section("Simulated images", figures_html(out, previews,
                                                                       thumbs=True)))
