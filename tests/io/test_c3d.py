@@ -37,3 +37,12 @@ def test_bad_input(tmp_path):
         read_c3d(bad)
     with pytest.raises(InputError, match="no such"):
         read_c3d(tmp_path / "none.c3d")
+
+
+def test_round_trip_with_simpleitk_loaded(tmp_path):
+    # SimpleITK's SWIG module breaks ezc3d's writer when loaded first; the writer copes
+    import SimpleITK  # noqa: F401
+
+    markers = {"a": np.arange(12.0).reshape(4, 3)}
+    back = read_c3d(write_c3d(tmp_path / "x.c3d", markers, 15.0))
+    np.testing.assert_allclose(back.as_dict()["a"], markers["a"], atol=1e-5)

@@ -8,7 +8,9 @@ float32 as C3D requires; a marker absent in a frame is written as NaN with resid
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,8 +83,6 @@ def write_c3d(
         For no markers, markers of different lengths or shapes other than (F, 3), or a
         non-positive rate.
     """
-    import ezc3d
-
     path = Path(path)
     if not markers:
         raise InputError(f"{path}: no markers to write")
@@ -96,6 +96,25 @@ def write_c3d(
             raise InputError(f"{path}: marker {name} must be ({n_frames}, 3), got {arr.shape}")
     points = np.ones((4, len(labels), n_frames))
     points[:3] = np.stack(arrays, axis=1).transpose(2, 1, 0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    job = (str(path), labels, points, float(rate), int(first_frame), units)
+    if "SimpleITK" in sys.modules:
+        # Once SimpleITK's SWIG module is loaded, ezc3d's SWIG wrappers no longer convert
+        # size vectors and c3d.write() raises TypeError; write from a fresh interpreter.
+        with multiprocessing.get_context("spawn").Pool(1) as pool:
+            pool.apply(_write_points, job)
+    else:
+        _write_points(*job)
+    return path
+
+
+def _write_points(
+    path: str, labels: list[str], points: np.ndarray, rate: float, first_frame: int, units: str
+) -> None:
+    """Write homogeneous ``points`` (4, M, F) with ezc3d (absent markers: NaN, residual -1)."""
+    import ezc3d
+
+    n_frames = points.shape[2]
     absent = ~np.all(np.isfinite(points[:3]), axis=0)
     points[:3, absent] = np.nan
     c3d = ezc3d.c3d()
@@ -109,9 +128,7 @@ def write_c3d(
         "residuals": residuals,
         "camera_masks": np.zeros((7, len(labels), n_frames), dtype=bool),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    c3d.write(str(path))
-    return path
+    c3d.write(path)
 
 
 def read_c3d(path: str | os.PathLike[str]) -> C3DMarkers:
