@@ -22,7 +22,8 @@ A bead projects to a small, compact disc, darker than its surroundings in an X-r
 
 X-ray frames are searched on ``-log(I)`` (``transmission=True``), where a bead's line
 integral adds to the anatomy's. The quality of each bead is its contrast-to-noise ratio:
-the fitted amplitude over the frame's noise standard deviation (Immerkaer's estimator).
+the fitted amplitude over the local noise standard deviation (Immerkaer's estimator, by
+tiles of the frame).
 """
 
 from __future__ import annotations
@@ -31,13 +32,14 @@ import math
 
 import cv2
 import numpy as np
-from scipy import ndimage, optimize
+from scipy import ndimage
 
 from fluorotrack.errors import InputError
 
 __all__ = ["detect_beads", "estimate_noise_sd"]
 
 _MAD_TO_SD = 1.4826
+_IMMERKAER = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
 
 
 def estimate_noise_sd(image: np.ndarray) -> float:
@@ -62,10 +64,38 @@ def estimate_noise_sd(image: np.ndarray) -> float:
     img = np.asarray(image, dtype=np.float64)
     if img.ndim != 2 or min(img.shape) < 3:
         raise InputError(f"image: need a 2D image of at least 3x3 pixels, got shape {img.shape}")
-    mask = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
-    conv = ndimage.correlate(img, mask, mode="reflect")[1:-1, 1:-1]
+    conv = ndimage.correlate(img, _IMMERKAER, mode="reflect")[1:-1, 1:-1]
     h, w = img.shape
     return float(math.sqrt(math.pi / 2.0) * np.abs(conv).sum() / (6.0 * (w - 2) * (h - 2)))
+
+
+def _block_median_abs(values: np.ndarray, block: int) -> np.ndarray:
+    """Median of ``|values|`` over ``block`` x ``block`` tiles, interpolated to full size."""
+    h, w = values.shape
+    values = values[::2, ::2]  # a quarter of the samples is plenty for a median
+    block = max(1, block // 2)
+    nb_v, nb_u = max(1, values.shape[0] // block), max(1, values.shape[1] // block)
+    bv, bu = values.shape[0] // nb_v, values.shape[1] // nb_u
+    tiles = np.abs(values[: nb_v * bv, : nb_u * bu]).reshape(nb_v, bv, nb_u, bu)
+    med = np.median(tiles.transpose(0, 2, 1, 3).reshape(nb_v, nb_u, -1), axis=2)
+    return cv2.resize(med.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _isotropy(image: np.ndarray, u: int, v: int, sigma: float) -> float:
+    """Ratio of the smaller to the larger Hessian curvature at (u, v), scale ``sigma``."""
+    h, w = image.shape
+    n = int(math.ceil(4.0 * sigma)) + 2
+    u0, u1, v0, v1 = max(u - n, 0), min(u + n + 1, w), max(v - n, 0), min(v + n + 1, h)
+    g = cv2.GaussianBlur(image[v0:v1, u0:u1], (0, 0), float(sigma),
+                         borderType=cv2.BORDER_REPLICATE).astype(np.float64)
+    cu, cv = min(max(u - u0, 1), g.shape[1] - 2), min(max(v - v0, 1), g.shape[0] - 2)
+    dxx = g[cv, cu + 1] - 2.0 * g[cv, cu] + g[cv, cu - 1]
+    dyy = g[cv + 1, cu] - 2.0 * g[cv, cu] + g[cv - 1, cu]
+    dxy = 0.25 * (g[cv + 1, cu + 1] - g[cv + 1, cu - 1] - g[cv - 1, cu + 1] + g[cv - 1, cu - 1])
+    half_tr = 0.5 * (dxx + dyy)
+    disc = math.sqrt(0.25 * (dxx - dyy) ** 2 + dxy * dxy)
+    big = abs(half_tr) + disc
+    return max(abs(half_tr) - disc, 0.0) / big if big > 0 else 0.0
 
 
 def _robust_scale(values: np.ndarray) -> float:
@@ -114,6 +144,50 @@ def _gauss_jac(params: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return jac
 
 
+def _levenberg_marquardt(
+    start: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray, max_iter: int = 50
+) -> tuple[np.ndarray, float] | None:
+    """Least squares of the 7-parameter bead model (small dense LM, no per-call overhead)."""
+    p = start.astype(np.float64).copy()
+    span = 2.0 * max(float(np.max(np.abs(x))), float(np.max(np.abs(y))), 1.0)
+    r = _gauss_model(p, x, y) - z
+    cost = float(r @ r)
+    lam = 1e-3
+    for _ in range(max_iter):
+        J = _gauss_jac(p, x, y)
+        A = J.T @ J
+        g = J.T @ r
+        diag = np.diag(A).copy()
+        diag[diag <= 0] = 1e-12
+        improved = False
+        while lam < 1e12:
+            try:
+                step = np.linalg.solve(A + lam * np.diag(diag), -g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            p_new = p + step
+            # Keep the model where it means a bead: not narrower than a pixel, not wider or
+            # further off than the patch (the fit is then rejected by the caller).
+            if not 0.2 <= abs(p_new[3]) <= span or np.max(np.abs(p_new[:2])) > span:
+                lam *= 10.0
+                continue
+            with np.errstate(over="ignore", invalid="ignore"):
+                r_new = _gauss_model(p_new, x, y) - z
+                c_new = float(r_new @ r_new)
+            if np.isfinite(c_new) and c_new < cost:
+                p, r, lam, improved = p_new, r_new, max(lam * 0.3, 1e-9), True
+                converged = cost - c_new <= 1e-12 * cost or np.max(np.abs(step[:2])) < 1e-6
+                cost = c_new
+                break
+            lam *= 10.0
+        if not improved or converged:
+            break
+    if not np.all(np.isfinite(p)):
+        return None
+    return p, float(np.sqrt(cost / len(z)))
+
+
 def _fit_patch(
     img: np.ndarray, iu: int, iv: int, half: int, u0: float, v0: float, amp0: float, sig0: float
 ) -> tuple[np.ndarray, float] | None:
@@ -132,28 +206,17 @@ def _fit_patch(
     border = np.concatenate([patch[0], patch[-1], patch[:, 0], patch[:, -1]])
     b0 = float(np.median(border))
     amp = amp0 if amp0 > 0 else float(img[iv, iu]) - b0
-    lower = np.array([-half, -half, 0.0, 0.3, -np.inf, -np.inf, -np.inf])
-    upper = np.array([half, half, np.inf, 2.0 * half, np.inf, np.inf, np.inf])
     start = np.array([u0 - iu, v0 - iv, max(amp, 1e-3), sig0, b0, 0.0, 0.0])
-    start = np.clip(start, lower + 1e-9, upper - 1e-9)
-    try:
-        fit = optimize.least_squares(
-            lambda p: _gauss_model(p, x, y) - z,
-            start,
-            jac=lambda p: _gauss_jac(p, x, y),
-            bounds=(lower, upper),
-            method="trf",
-            x_scale="jac",
-            max_nfev=200,
-        )
-    except (ValueError, np.linalg.LinAlgError):
+    fitted = _levenberg_marquardt(start, x, y, z)
+    if fitted is None:
         return None
-    if fit.status <= 0:
+    params, rms = fitted
+    if abs(params[0]) > half or abs(params[1]) > half or params[2] <= 0:
         return None
-    params = fit.x.copy()
+    params[3] = abs(params[3])
     params[0] += iu
     params[1] += iv
-    return params, float(np.sqrt(np.mean(fit.fun**2)))
+    return params, rms
 
 
 def _fit_bead(
@@ -200,8 +263,8 @@ def detect_beads(
         the anatomy behind it instead of scaling it, so that its profile stays symmetric
         over a sloping or stepped background.
     threshold : float
-        Minimum blob response, in robust standard deviations of that scale's response
-        over the whole image.
+        Minimum blob response, in robust standard deviations of that scale's response over
+        the image tile around the candidate (local clutter), at least white noise's.
     min_contrast_to_noise : float
         Minimum fitted bead amplitude over the image's noise standard deviation.
     min_isotropy : float
@@ -268,45 +331,40 @@ def detect_beads(
     unit = noise if noise > 1e-6 * max(spread, 1e-12) else max(spread, 1e-12)
     work = (work - np.median(work)) / unit
     noise_unit = noise / unit
+    # Local clutter: the robust spread of each scale's response over tiles of the frame
+    # (X-ray frames mix flat, collimated or saturated areas with textured anatomy, so one
+    # global spread would be too small where the beads are), never below what white
+    # noise alone gives through that scale's filter.
+    block = max(32, int(round(8.0 * r_max)))
+    lap = np.zeros_like(work)
+    lap[1:-1, 1:-1] = ndimage.correlate(work, _IMMERKAER, mode="reflect")[1:-1, 1:-1]
+    local_noise = np.maximum(_block_median_abs(lap, block) / (6.0 * 0.6745), 0.25 * noise_unit)
 
     n_scales = max(3, int(math.ceil(math.log(r_max / r_min) / math.log(1.2))) + 1)
     sigmas = np.geomspace(r_min, r_max, n_scales) / math.sqrt(2.0)
+    work32 = work.astype(np.float32)
     best = np.full(work.shape, -np.inf, dtype=np.float32)
     best_z = np.zeros(work.shape, dtype=np.float32)
     best_scale = np.zeros(work.shape, dtype=np.int16)
-    best_iso = np.zeros(work.shape, dtype=np.float32)
+    better = np.empty(work.shape, dtype=bool)
     for k, s in enumerate(sigmas):
-        g = ndimage.gaussian_filter(work, s, mode="nearest")
-        dxx = np.zeros_like(g)
-        dyy = np.zeros_like(g)
-        dxx[:, 1:-1] = g[:, 2:] - 2.0 * g[:, 1:-1] + g[:, :-2]
-        dyy[1:-1, :] = g[2:, :] - 2.0 * g[1:-1, :] + g[:-2, :]
-        dxy = np.zeros_like(g)
-        dxy[1:-1, 1:-1] = 0.25 * (g[2:, 2:] - g[2:, :-2] - g[:-2, 2:] + g[:-2, :-2])
+        g = cv2.GaussianBlur(work32, (0, 0), float(s), borderType=cv2.BORDER_REPLICATE)
         # Scale-normalised LoG (Lindeberg): comparable across scales, selects the scale.
-        resp = -(s * s) * (dxx + dyy)
-        # Its spread: the background's (robust) or, where the frame is flat (collimated
-        # areas, noise-free renders), white noise's through this filter.
-        spread = max(_robust_scale(resp), noise_unit * _log_noise_gain(s), 1e-6)
-        # Hessian eigenvalues; a bright blob has both strongly negative.
-        half_tr = 0.5 * (dxx + dyy)
-        disc = np.sqrt(0.25 * (dxx - dyy) ** 2 + dxy**2)
-        lam_big = np.abs(half_tr) + disc
-        lam_small = np.abs(half_tr) - disc
-        iso = np.divide(
-            np.clip(lam_small, 0.0, None), lam_big, out=np.zeros_like(lam_big), where=lam_big > 0
-        )
-        better = resp > best
-        best[better] = resp[better]
-        best_z[better] = resp[better] / spread
+        resp = cv2.Laplacian(g, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
+        resp *= -(s * s)
+        # Its spread: the background's (robust, by tiles) or, where the frame is flat
+        # (collimated areas, noise-free renders), white noise's through this filter.
+        spread = _MAD_TO_SD * _block_median_abs(resp, block)
+        np.maximum(spread, max(noise_unit * _log_noise_gain(s), 1e-6), out=spread)
+        np.greater(resp, best, out=better)
+        np.copyto(best, resp, where=better)
+        np.divide(resp, spread, out=best_z, where=better)
         best_scale[better] = k
-        best_iso[better] = iso[better]
 
     sep = float(min_separation_px) if min_separation_px is not None else r_min
     size = max(3, 2 * int(math.floor(sep)) + 1)
     peaks = best == ndimage.maximum_filter(best, size=size, mode="nearest")
     peaks &= best_z > threshold
-    peaks &= best_iso >= min_isotropy
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != img.shape:
@@ -338,6 +396,12 @@ def detect_beads(
                 continue
         seen[n_seen] = (u0, v0, s0 * math.sqrt(2.0))
         n_seen += 1
+        # The opening residual at the peak bounds the bead's amplitude: skip faint blobs
+        # before the (costlier) fit.
+        if fit_image[v0, u0] < min_contrast_to_noise * local_noise[v0, u0]:
+            continue
+        if _isotropy(work32, int(u0), int(v0), s0) < min_isotropy:
+            continue
         half = int(math.ceil(max(3.0 * s0, s0 * math.sqrt(2.0) + 3.0)))
         fit = _fit_bead(fit_image, float(u0), float(v0), s0, half)
         if fit is None:
@@ -346,11 +410,12 @@ def detect_beads(
         u, v, amp, sig = params[0], params[1], params[2], params[3]
         if math.hypot(u - u0, v - v0) > max(1.5, s0 * math.sqrt(2.0)):
             continue
-        if not (0.0 <= u <= w - 1 and 0.0 <= v <= h - 1):
+        edge = sig * math.sqrt(2.0)  # a bead cut by the frame's border has a biased centre
+        if not (edge <= u <= w - 1 - edge and edge <= v <= h - 1 - edge):
             continue
         if not (0.35 * sigmas[0] <= sig <= 2.5 * sigmas[-1]):
             continue
-        cnr = amp / max(noise_unit, 1e-12) if noise_unit > 0 else float("inf")
+        cnr = amp / max(float(local_noise[v0, u0]), 1e-12)
         if cnr < min_contrast_to_noise:
             continue
         if math.sqrt(max(rms * rms - noise_unit * noise_unit, 0.0)) > max_misfit * amp:
