@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from fluorotrack.evaluation.errors import ErrorTable, is_failed_status
 from fluorotrack.report.kinematics import JointKinematics
@@ -108,6 +109,8 @@ def plot_joint(
     filt = f", low-pass {joint.cutoff_hz:g} Hz" if joint.cutoff_hz else ""
     ax_r.set_title(f"{joint.name}: {joint.moving} relative to {joint.reference}{zero}{filt}")
     ax_t.set_xlabel(_time_axis(joint.frames, frame_rate)[1])
+    if not frame_rate:
+        ax_t.xaxis.set_major_locator(MaxNLocator(integer=True))
     return save_figure(fig, base)
 
 
@@ -160,6 +163,7 @@ def plot_scores(
     ax_st.set_yticks(range(len(bones)), bones)
     ax_st.set_ylim(-0.5, max(len(bones), 1) - 0.5)
     ax_st.set_xlabel("frame")
+    ax_st.xaxis.set_major_locator(MaxNLocator(integer=True))
     return save_figure(fig, base)
 
 
@@ -184,6 +188,7 @@ def plot_errors(table: ErrorTable, base: str | os.PathLike[str]) -> list[Path]:
     ax_t.set_ylabel("translation error (mm)")
     ax_r.set_ylabel("rotation error (deg)")
     ax_r.set_xlabel("frame")
+    ax_r.xaxis.set_major_locator(MaxNLocator(integer=True))
     for ax in (ax_t, ax_r):
         ax.grid(True, alpha=0.3)
         ax.set_ylim(bottom=0)
