@@ -114,12 +114,13 @@ class SimulationOptions:
         return d
 
 
-def soft_organ_labels(structures: Path) -> list[int]:
-    """Labels of the ``organs`` and ``cardiac`` groups of the CT's ``structures.csv``."""
+def soft_organ_labels(structures: Path, groups: tuple[str, ...] = ("organs", "cardiac")
+                      ) -> list[int]:
+    """Labels of the given groups (default organs and vessels) of the CT's ``structures.csv``."""
     out = []
     with open(structures, encoding="utf-8") as fh:
         for row in csv.DictReader(fh):
-            if row.get("group") in ("organs", "cardiac"):
+            if row.get("group") in groups:
                 out.append(int(row["id"]))
     return out
 
@@ -449,6 +450,7 @@ def simulate(
         "moving": {n: VERTEBRAE[n] for n in moving},
         "hidden": {n: VERTEBRAE[n] for n in preset.hidden},
         "no_contrast": soft_organ_labels(ct_paths.structures),
+        "bone_labels": soft_organ_labels(ct_paths.structures, ("vertebrae", "ribs", "skeleton")),
         "fov": fov,
         "limb_radius_mm": float(options.limb_radius_mm),
         "bone_gain": float(options.bone_gain),

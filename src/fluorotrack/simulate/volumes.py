@@ -10,7 +10,8 @@ Line integrals add, so a frame is ``background + sum over bones of bone(pose)``:
 * a bone's sub-volume holds ``mu(HU) - mu(fill)`` on its voxels and 0 elsewhere, cropped to
   its box, so that at rest background + bone reproduces ``mu`` of the CT exactly (trilinear
   interpolation is linear);
-* contrast agent removed: organs and vessels (labels given) are capped at 60 HU;
+* contrast agent removed: organs and vessels (labels given), and unlabelled voxels away from
+  every bone (vessels the label map misses, the CT couch), are capped at 60 HU;
 * field of view ``limb``: tissue farther than ``limb_radius_mm`` from every moving bone is
   set to air and the volume cropped to what remains (a limb-sized field);
   ``thorax``: the whole CT, cropped only to the body (voxels above -900 HU).
@@ -105,6 +106,7 @@ def build_scene(
     *,
     hidden: dict[str, int] | None = None,
     no_contrast: list[int] | tuple[int, ...] = (),
+    bone_labels: list[int] | tuple[int, ...] | None = None,
     fov: str = "limb",
     limb_radius_mm: float = 40.0,
     bone_gain: float = 2.0,
@@ -125,6 +127,10 @@ def build_scene(
     no_contrast : sequence of int
         Labels of organs and vessels whose HU are capped at ``CONTRAST_FREE_MAX_HU``: the
         CT was contrast-enhanced (aorta ~400 HU) but a fluoroscopy subject is not.
+    bone_labels : sequence of int, optional
+        Labels of all bones. When given, unlabelled voxels farther than 2 voxels from every
+        bone (enhanced vessels the label map misses, the CT couch) are capped the same way;
+        the partial-volume rims of the bones are kept.
     fov : {"limb", "thorax"}
         Field of view (see the module docstring).
     limb_radius_mm : float
@@ -158,8 +164,11 @@ def build_scene(
         roi = tuple(slice(0, n) for n in lab.shape)
     hu = np.clip(np.asarray(ct.data[roi], dtype=np.float32), -1000.0, None)
     lab = lab[roi]
-    if len(no_contrast):
+    if len(no_contrast) or bone_labels is not None:
         enhanced = np.isin(lab, list(no_contrast))
+        if bone_labels is not None:
+            near_bone = ndimage.binary_dilation(np.isin(lab, list(bone_labels)), iterations=2)
+            enhanced |= (lab == 0) & ~near_bone
         hu[enhanced] = np.minimum(hu[enhanced], CONTRAST_FREE_MAX_HU)
     affine = _crop_affine(ct.affine, np.array([s.start for s in roi], dtype=np.float64))
     union = union[roi]
@@ -226,5 +235,6 @@ def build_scene(
         "moving_labels": dict(moving),
         "hidden_labels": dict(hidden or {}),
         "no_contrast_labels": sorted(int(v) for v in no_contrast),
+        "unlabelled_capped": bone_labels is not None,
     }
     return Scene(mu_bg, bg_affine, bones, centre, tf_world_ct, settings)
