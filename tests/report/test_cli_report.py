@@ -31,3 +31,14 @@ def test_report_command_writes_everything(synthetic_trial, tmp_path, capsys):
     mot = read_mot(out / "exports" / "joints.mot")
     assert mot.columns["AB_theta"][0] == pytest.approx(0.0, abs=1e-9)
     assert np.isnan(mot.columns["AB_phi"][3])
+
+
+def test_report_rejects_unknown_joint_bones(synthetic_trial, tmp_path, capsys):
+    args = ["report", str(synthetic_trial), str(synthetic_trial / "result"), "-o",
+            str(tmp_path / "r")]
+    assert main(args + ["--joint", "x=A:Q"]) == 2
+    assert "Q is not a bone of the trial" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # an argparse usage error
+        main(args + ["--joint", "bad"])
+    assert exc.value.code == 2
+    assert "NAME=MOVING:REFERENCE" in capsys.readouterr().err

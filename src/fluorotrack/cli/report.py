@@ -65,19 +65,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def _joints_from_args(args: argparse.Namespace, bone_names: list[str]) -> list[tuple[str, ...]]:
+def _joints_from_args(
+    args: argparse.Namespace, trial_bones: list[str], tracked: list[str]
+) -> list[tuple[str, ...]]:
     if args.joint:
         for name, moving, reference in args.joint:
             for bone in (moving, reference):
-                if bone not in bone_names:
+                if bone not in trial_bones:
                     raise InputError(
                         f"--joint {name}: {bone} is not a bone of the trial "
-                        f"({', '.join(bone_names)})"
+                        f"({', '.join(trial_bones)})"
                     )
+                if bone not in tracked:
+                    raise InputError(f"--joint {name}: the result has no pose of {bone}")
         return list(args.joint)
-    return [
-        (f"{b}-{a}", b, a) for a, b in zip(bone_names[:-1], bone_names[1:], strict=True)
-    ]
+    return [(f"{b}-{a}", b, a) for a, b in zip(tracked[:-1], tracked[1:], strict=True)]
 
 
 def build_report(trial: Any, result: Any, args: argparse.Namespace) -> dict[str, Any]:
@@ -104,7 +106,7 @@ def build_report(trial: Any, result: Any, args: argparse.Namespace) -> dict[str,
     if not tracked:
         raise InputError(f"{result.poses_path}: no pose of any bone of the trial")
     frame_rate = trial.frame_rate
-    joints_spec = _joints_from_args(args, [b for b in trial.bones if b in result.poses])
+    joints_spec = _joints_from_args(args, list(trial.bones), tracked)
 
     truth_path = args.truth if args.truth is not None else trial.truth
     has_truth = truth_path is not None and Path(truth_path).is_file()
@@ -154,7 +156,7 @@ def build_report(trial: Any, result: Any, args: argparse.Namespace) -> dict[str,
     with progress("overlays", len(frames)) as advance:
         overlays = write_overlays(
             out / "overlays", frames,
-            lambda k: {c: trial.frames[c].read(k) for c in trial.cameras},
+            trial.read_frame,
             trial.cameras, {b: bones[b] for b in tracked}, result.poses,
             trapezoids=trapezoids, gif=args.gif, frame_rate=frame_rate, progress=advance,
         )  # fmt: skip
