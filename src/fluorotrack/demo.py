@@ -755,6 +755,23 @@ def run_demo(
     return run
 
 
+def _accuracy_note(role: str, d: dict[str, Any]) -> str:
+    """``t +- sd mm, r +- sd deg (paper ...)`` for an evaluation summary."""
+    from fluorotrack.evaluation.tables import PAPER_SUMMARY
+
+    table, group = {"static": (1, "articulated"), "single": (1, "unarticulated"),
+                    "dynamic": (2, "articulated")}[role]
+    paper = PAPER_SUMMARY[table][group]
+    note = (f"{d['translation_mean_mm']:.2f} +- {d.get('translation_sd_mm') or 0.0:.2f} mm, "
+            f"{d.get('rotation_mean_deg') or 0.0:.2f} +- {d.get('rotation_sd_deg') or 0.0:.2f} "
+            f"deg (paper {group}: {paper['translation_mm'][0]:.2f} +- "
+            f"{paper['translation_mm'][1]:.2f} mm, {paper['rotation_deg'][0]:.2f} +- "
+            f"{paper['rotation_deg'][1]:.2f} deg)")
+    if d.get("missing"):
+        note += f", {d['missing']} missing"
+    return note
+
+
 def timing_rows(run: DemoRun) -> list[tuple[str, str, str, str, str]]:
     """Rows (step, status, wall seconds, CPU seconds, note) of the demo's timing table."""
     rows = []
@@ -770,6 +787,8 @@ def timing_rows(run: DemoRun) -> list[tuple[str, str, str, str, str]]:
         elif name == "calibrate" and o.data.get("bead_error_mean_mm") is not None:
             note = (f"bead error {o.data['bead_error_mean_mm']:.3f} +- "
                     f"{o.data.get('bead_error_sd_mm') or 0.0:.3f} mm")
+        elif name.startswith("evaluate-") and o.data.get("translation_mean_mm") is not None:
+            note = _accuracy_note(name[len("evaluate-"):], o.data)
         elif name.startswith("cameras-") and o.data.get("camera_difference_px"):
             diff = o.data["camera_difference_px"]
             note = "calibrated vs true P: " + ", ".join(f"{c} {v:.3f} px" for c, v in
