@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"marker_diameter_mm, else {DEFAULT_BEAD_DIAMETER_MM})",
     )  # fmt: skip
     parser.add_argument(
-        "--gate", type=float, default=15.0, metavar="PX",
+        "--gate", type=float, default=30.0, metavar="PX",
         help="largest distance between a predicted and a detected bead (--markers)",
     )  # fmt: skip
     parser.add_argument(

@@ -3,10 +3,12 @@
 Each bone carries metal beads whose model coordinates are known (``markers/<bone>.csv``, an
 XMALab frame-spec CSV). In each frame:
 
-1. every bead of every bone is predicted in every view from a pose: the evaluated result's
-   pose of this frame when there is one (it serves only to find the beads; the truth pose is
-   fitted to the beads alone), else the constant-velocity extrapolation of the bone's fits
-   in the two previous frames, else its latest fit, else the trial's ``initial_pose``;
+1. every bead of every bone is predicted in every view from a pose (which serves only to
+   find the beads; the truth pose is fitted to the beads alone). Up to three predictions are
+   tried in turn until one finds all of a bone's beads, and the fit with the most beads
+   (then the lowest residual) is kept: the evaluated result's pose of this frame, the
+   constant-velocity extrapolation of the bone's fits in the two previous frames, and its
+   latest fit (the trial's ``initial_pose`` before the first fit);
 2. beads are detected within ``gate_px`` of the predictions
    (:func:`fluorotrack.imaging.beads.detect_beads`, on the predictions' bounding box) and
    mapped to corrected pixels where the camera has a trapezoid correction;
@@ -194,7 +196,7 @@ def fit_marker_frame(
     predicted_poses: Mapping[str, np.ndarray],
     *,
     bead_diameter_mm: float,
-    gate_px: float = 15.0,
+    gate_px: float = 30.0,
     refine_gate_px: float = 3.0,
     max_residual_mm: float = 0.5,
     trapezoids: Mapping[str, np.ndarray | None] | None = None,
@@ -330,6 +332,29 @@ def _robust_fit(
     return None
 
 
+def _candidate_poses(
+    bone: str,
+    k: int,
+    fitted: Mapping[int, np.ndarray],
+    result_poses: Mapping[str, Mapping[int, np.ndarray]],
+    latest: np.ndarray,
+) -> list[np.ndarray]:
+    """Poses to predict a bone's beads from in frame ``k``, in order of preference."""
+    out = []
+    if k in result_poses.get(bone, {}):
+        out.append(np.asarray(result_poses[bone][k], dtype=np.float64))
+    if (k - 1) in fitted and (k - 2) in fitted:
+        # constant velocity: the last step repeated
+        out.append(fitted[k - 1] @ invert_transform(fitted[k - 2]) @ fitted[k - 1])
+    out.append(latest)
+    return out
+
+
+def _improvable(fit: MarkerFit | None, n_model_beads: int) -> bool:
+    """Return True while a bone has no fit yet or a fit that misses some of its beads."""
+    return fit is None or fit.n_beads < n_model_beads
+
+
 def marker_truth(
     frames: Mapping[str, Any],
     n_frames: int,
@@ -338,7 +363,7 @@ def marker_truth(
     initial_poses: Mapping[str, np.ndarray],
     *,
     bead_diameter_mm: float,
-    gate_px: float = 15.0,
+    gate_px: float = 30.0,
     refine_gate_px: float = 3.0,
     max_residual_mm: float = 0.5,
     trapezoids: Mapping[str, np.ndarray | None] | None = None,
@@ -358,8 +383,8 @@ def marker_truth(
     initial_poses : mapping of bone name to (4, 4) array
         Prediction of each bone's pose until it has been fitted once.
     result_poses : mapping of bone name to mapping of frame to (4, 4) array, optional
-        Poses of the evaluated result, the first choice to predict the beads (only to find
-        and match them).
+        Poses of the evaluated result, the first prediction tried (only to find and match
+        the beads).
     progress : callable, optional
         Called once per frame (e.g. the ``advance`` of :func:`fluorotrack.cli._common.progress`).
 
@@ -384,28 +409,37 @@ def marker_truth(
         poses={b: {} for b in beads_model}, unfitted={b: [] for b in beads_model}
     )
     for k in range(n_frames):
-        predicted = {}
-        for bone in beads_model:
-            fitted = truth.poses[bone]
-            if k in result_poses.get(bone, {}):
-                predicted[bone] = np.asarray(result_poses[bone][k], dtype=np.float64)
-            elif (k - 1) in fitted and (k - 2) in fitted:
-                # constant velocity: the last step repeated
-                predicted[bone] = fitted[k - 1] @ invert_transform(fitted[k - 2]) @ fitted[k - 1]
-            else:
-                predicted[bone] = latest[bone]
+        candidates = {b: _candidate_poses(b, k, truth.poses[b], result_poses, latest[b])
+                      for b in beads_model}  # fmt: skip
         images = {c: frames[c].read(k) for c in cameras}
-        fits, unfitted = fit_marker_frame(
-            k, images, cameras, beads_model, predicted,
-            bead_diameter_mm=bead_diameter_mm, gate_px=gate_px, refine_gate_px=refine_gate_px,
-            max_residual_mm=max_residual_mm, trapezoids=trapezoids,
-        )  # fmt: skip
-        for bone, fit in fits.items():
-            truth.poses[bone][k] = fit.tf_world_bone
-            truth.fits.append(fit)
-            latest[bone] = fit.tf_world_bone
-        for bone in unfitted:
-            truth.unfitted[bone].append(k)
+        best: dict[str, MarkerFit] = {}
+        for layer in range(max(len(c) for c in candidates.values())):
+            todo = {
+                b: c[layer]
+                for b, c in candidates.items()
+                if layer < len(c) and _improvable(best.get(b), len(beads_model[b]))
+            }
+            if not todo:
+                break
+            fits, _ = fit_marker_frame(
+                k, images, cameras, {b: beads_model[b] for b in todo}, todo,
+                bead_diameter_mm=bead_diameter_mm, gate_px=gate_px,
+                refine_gate_px=refine_gate_px, max_residual_mm=max_residual_mm,
+                trapezoids=trapezoids,
+            )  # fmt: skip
+            for bone, fit in fits.items():
+                if _improvable(best.get(bone), len(beads_model[bone])) and (
+                    bone not in best or (fit.n_beads, -fit.rms_mm)
+                    > (best[bone].n_beads, -best[bone].rms_mm)
+                ):
+                    best[bone] = fit
+        for bone in beads_model:
+            if bone in best:
+                truth.poses[bone][k] = best[bone].tf_world_bone
+                truth.fits.append(best[bone])
+                latest[bone] = best[bone].tf_world_bone
+            else:
+                truth.unfitted[bone].append(k)
         if progress is not None:
             progress()
     return truth
