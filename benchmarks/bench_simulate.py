@@ -4,7 +4,8 @@ Figure: median wall time (after a warm-up) of rendering one frame pair at binnin
 (1344 x 1104 pixels per view): the four bone sub-volumes ray-cast at their poses over the
 cached background line integrals, plus image formation (blur, Poisson noise, log, window).
 Baseline measured in the same run: the one-off background render of both views (the whole
-static CT, what the cache saves per frame). Target: <= 2 s per frame pair on 2 cores.
+static CT, what the cache saves per frame). Target: <= 2 s per frame pair on 2 cores. The CPU
+time of all threads is reported too: on a shared, loaded machine the wall time overstates.
 
 Run: ``python benchmarks/bench_simulate.py [--smoke] [--repeats N]`` (JSON on stdout) or
 ``python -m benchmarks simulate``.
@@ -72,10 +73,13 @@ def main(argv: list[str] | None = None) -> dict:
 
     frame_pair()  # warm-up
     times = []
+    cpu = []
     for _ in range(repeats):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         frame_pair()
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     t_bones = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -88,6 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
         "bones": len(names),
         "threads": numba.get_num_threads(),
         "frame_pair_s": statistics.median(times),
+        "frame_pair_cpu_s": statistics.median(cpu),
         "bones_raycast_s": statistics.median(t_bones),
         "background_pair_s": t_background,
         "speedup_vs_background": t_background / statistics.median(times),
@@ -95,7 +100,8 @@ def main(argv: list[str] | None = None) -> dict:
         "meets_target": bool(statistics.median(times) <= 2.0),
         "repeats": repeats,
     }
-    print(f"simulate: frame pair {result['frame_pair_s']:.3f} s at {w}x{h} with "
+    print(f"simulate: frame pair {result['frame_pair_s']:.3f} s wall "
+          f"({result['frame_pair_cpu_s']:.3f} s CPU, all threads) at {w}x{h} with "
           f"{len(names)} bones ({result['bones_raycast_s']:.3f} s ray casting), background "
           f"render {t_background:.2f} s (baseline; cached in trials), {result['threads']} "
           f"threads", file=sys.stderr)

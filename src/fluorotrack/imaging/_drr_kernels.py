@@ -58,7 +58,8 @@ def cast_rays(
     integrated by the midpoint rule with ``ceil(length / step_mm)`` equal steps.
     Only pixels ``u0 <= u < u1``, ``v0 <= v < v1`` are visited. ``occupancy[b]`` is 0 for a
     block of ``2**block_shift`` voxels per axis (indexed by the rounded sample position) whose
-    trilinear samples are all exactly 0: such samples are skipped (empty-space skipping, exact).
+    trilinear samples are all exactly 0: the march jumps over such blocks, landing on the
+    same sample positions (empty-space skipping, exact).
     """
     nbi, nbj, nbk = occupancy.shape
     ni, nj, nk = vol.shape
@@ -122,7 +123,8 @@ def cast_rays(
                 n_steps = 1
             dt = (t_far - t_near) / n_steps
             total = 0.0
-            for s in range(n_steps):
+            s = 0
+            while s < n_steps:
                 t = t_near + (s + 0.5) * dt
                 x = s0 + t * d0
                 y = s1 + t * d1
@@ -132,6 +134,26 @@ def cast_rays(
                 bk = min(max(int(z + 0.5), 0) >> block_shift, nbk - 1)
                 if occupancy[bi, bj, bk]:
                     total += _trilinear(vol, x, y, z)
+                    s += 1
+                    continue
+                # empty block: jump to the last sample before the ray leaves it (exact)
+                t_exit = 1e300
+                if d0 > 0:
+                    t_exit = min(t_exit, (((bi + 1) << block_shift) - 0.5 - s0) / d0)
+                elif d0 < 0:
+                    t_exit = min(t_exit, ((bi << block_shift) - 0.5 - s0) / d0)
+                if d1 > 0:
+                    t_exit = min(t_exit, (((bj + 1) << block_shift) - 0.5 - s1) / d1)
+                elif d1 < 0:
+                    t_exit = min(t_exit, ((bj << block_shift) - 0.5 - s1) / d1)
+                if d2 > 0:
+                    t_exit = min(t_exit, (((bk + 1) << block_shift) - 0.5 - s2) / d2)
+                elif d2 < 0:
+                    t_exit = min(t_exit, ((bk << block_shift) - 0.5 - s2) / d2)
+                jump = (t_exit - t_near) / dt - 0.5
+                if jump > n_steps:
+                    break
+                s = max(s + 1, int(math.floor(jump)))
             out[v, u] += total * (length / n_steps)
 
 
