@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +21,10 @@ def _joint(text: str) -> tuple[str, str, str]:
     moving, sep2, reference = pair.partition(":")
     if not sep or not sep2 or not name or not moving or not reference:
         raise argparse.ArgumentTypeError(f"expected NAME=MOVING:REFERENCE, got {text!r}")
+    if not re.fullmatch(r"[A-Za-z0-9_.+-]+", name):
+        raise argparse.ArgumentTypeError(
+            f"joint name {name!r}: use letters, digits and _ . + - only (it names files)"
+        )
     return name, moving, reference
 
 
