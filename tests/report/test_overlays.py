@@ -52,6 +52,7 @@ def test_write_overlays_pngs_and_gif(tmp_path):
     assert sorted(out["png"]) == [0, 1, 2]
     assert all(p.is_file() for p in out["png"].values())
     assert out["gif"].is_file()
-    import imageio.v3 as iio
+    from PIL import Image
 
-    assert iio.imread(out["gif"]).shape[0] == 3
+    with Image.open(out["gif"]) as gif:
+        assert gif.n_frames == 3

@@ -236,6 +236,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(json_clean(written))
     else:
+        if "c3d" not in written["exports"]:
+            info("C3D export left out: ezc3d is not installed (pip install 'fluorotrack[c3d]')")
         info(f"report written: {written['index']}")
         info(f"  {len(written['plots'])} plot files, {len(written['overlays'])} overlays, "
              f"{len(written['exports'])} exports")  # fmt: skip

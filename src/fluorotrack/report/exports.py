@@ -10,7 +10,8 @@ Written by :func:`export_all` into one folder:
 ``bones.c3d``
     Virtual markers per bone (:func:`bone_markers`): the anatomical origin ``<bone>_origin``
     and the points ``<bone>_x``, ``<bone>_y``, ``<bone>_z`` at ``axis_length_mm`` along each
-    anatomical axis, world mm.
+    anatomical axis, world mm. Needs ezc3d (``pip install fluorotrack[c3d]``); left out
+    without it.
 ``joints.csv``
     One row per joint and frame: ``joint, frame, time_s, theta_deg, phi_deg, psi_deg,
     x_mm, y_mm, z_mm`` (:class:`~fluorotrack.report.kinematics.JointKinematics`).
@@ -25,6 +26,7 @@ Written by :func:`export_all` into one folder:
 from __future__ import annotations
 
 import csv
+import importlib.util
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -192,7 +194,7 @@ def export_all(
     for name, frames in poses.items():
         written[f"tra:{name}"] = Path(write_tra(out / f"{name}.tra", pose_array(frames, n_frames)))
     markers = bone_markers(bones, poses, n_frames)
-    if markers:
+    if markers and importlib.util.find_spec("ezc3d") is not None:
         written["c3d"] = write_c3d(out / "bones.c3d", markers, frame_rate or 1.0)
     if joints:
         written["joints"] = write_joints_csv(out / "joints.csv", joints, frame_rate)

@@ -252,9 +252,10 @@ def write_overlays(
             progress()
     gif_path = None
     if gif and gif_frames:
-        import imageio.v3 as iio
+        from PIL import Image  # Pillow: a dependency of matplotlib
 
         gif_path = out / "overlays.gif"
-        duration_ms = 1000.0 / (frame_rate or 10.0)
-        iio.imwrite(gif_path, np.stack(gif_frames), duration=duration_ms, loop=0)
+        images = [Image.fromarray(f) for f in gif_frames]
+        images[0].save(gif_path, save_all=True, append_images=images[1:], loop=0,
+                       duration=round(1000.0 / (frame_rate or 10.0)))  # fmt: skip
     return {"png": pngs, "gif": gif_path}
