@@ -6,6 +6,7 @@ from fluorotrack.imaging.templates import (
     corner_response,
     extract_template,
     match_template,
+    match_template_peaks,
     template_size_for,
 )
 
@@ -107,3 +108,23 @@ def test_corner_response_is_high_on_corners_low_on_flat_and_edges():
     flat = resp[38:42, 38:42].max()
     assert corner > 5 * edge
     assert corner > 100 * max(flat, 1e-12)
+
+
+def test_peaks_list_every_copy_of_a_repeated_pattern_best_first():
+    img = _texture(seed=4)
+    target = np.full_like(img, float(img.mean()))
+    target[20:60, 20:60] = img[50:90, 50:90]  # copy A, exact
+    target[90:130, 120:160] = img[50:90, 50:90] * 0.5 + 100  # copy B, same after NCC
+    target[90:130, 120:160] += np.random.default_rng(1).normal(0, 40, (40, 40))  # noisier
+    tpl = extract_template(img, np.array([70.0, 70.0]), 15)
+    peaks = match_template_peaks(target, tpl, np.array([80.0, 80.0]), 70, n_peaks=3)
+    assert len(peaks) >= 2
+    np.testing.assert_allclose(peaks[0].uv, [40.0, 40.0], atol=0.1)
+    np.testing.assert_allclose(peaks[1].uv, [140.0, 110.0], atol=0.5)
+    assert peaks[0].score > peaks[1].score > 0.8
+    assert peaks[0].runner_up == peaks[1].score
+    best = match_template(target, tpl, np.array([80.0, 80.0]), 70)
+    np.testing.assert_allclose(best.uv, peaks[0].uv)
+    strict = match_template_peaks(target, tpl, np.array([80.0, 80.0]), 70, min_score=0.999)
+    assert len(strict) == 1
+    assert match_template_peaks(target, tpl, np.array([-500.0, 80.0]), 10) == []

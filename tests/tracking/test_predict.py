@@ -92,3 +92,16 @@ def test_options_are_validated():
         TemplateOptions(template_px=14)
     with pytest.raises(ValueError):
         TemplateOptions(min_landmarks=2)
+
+
+def test_consensus_rejects_outlying_landmarks():
+    from fluorotrack.tracking.predict import _ransac_rigid
+
+    rng = np.random.default_rng(3)
+    src = rng.uniform(-20, 20, (10, 3))
+    tf = params_to_transform(np.array([3.0, -2.0, 1.0, 0.05, 0.02, -0.04]), np.zeros(3))
+    dst = apply_transform(tf, src) + rng.normal(0, 0.1, (10, 3))
+    dst[[1, 4, 7]] += rng.uniform(5, 10, (3, 3))  # three wrong matches
+    keep = _ransac_rigid(src, dst, 1.0)
+    assert keep.tolist() == [i not in (1, 4, 7) for i in range(10)]
+    assert _ransac_rigid(src[:2], dst[:2], 1.0) is None

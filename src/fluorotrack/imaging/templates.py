@@ -162,6 +162,65 @@ def _parabola_offset(left: float, centre: float, right: float) -> float:
     return float(np.clip(0.5 * (left - right) / denom, -0.5, 0.5))
 
 
+def _ncc_surface(
+    image: np.ndarray, template: np.ndarray, uv_guess: np.ndarray, radius: int
+) -> tuple[np.ndarray, int, int] | None:
+    """NCC of ``template`` at every centre within ``radius`` of ``uv_guess``.
+
+    Returns the surface and the (u, v) of its element [0, 0], or None when the window
+    leaves no room for the template.
+    """
+    img = as_float_image(image)
+    tpl = as_float_image(template)
+    s = tpl.shape[0]
+    if tpl.shape != (s, s) or s % 2 != 1:
+        raise ValueError(f"template must be square with an odd side, got {tpl.shape}")
+    if radius < 1:
+        raise ValueError(f"search radius must be >= 1 px, got {radius}")
+    r = s // 2
+    h, w = img.shape
+    gu, gv = float(uv_guess[0]), float(uv_guess[1])
+    if not (np.isfinite(gu) and np.isfinite(gv)):
+        return None
+    cu, cv = int(round(gu)), int(round(gv))
+    # Range of template-centre positions searched, clipped to the image.
+    u_lo, u_hi = max(cu - radius, r), min(cu + radius, w - 1 - r)
+    v_lo, v_hi = max(cv - radius, r), min(cv + radius, h - 1 - r)
+    if u_lo > u_hi or v_lo > v_hi:
+        return None
+    window = img[v_lo - r : v_hi + r + 1, u_lo - r : u_hi + r + 1]
+    ncc = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
+    ncc = np.nan_to_num(ncc, nan=-1.0, posinf=-1.0, neginf=-1.0)
+    # OpenCV returns 0 or +-1 where the image window is (nearly) flat; such positions
+    # hold no evidence: rule out windows much flatter than the template.
+    centred = window - np.float32(window.mean())
+    box = np.ones_like(tpl)
+    n_px = float(s * s)
+    mean = cv2.matchTemplate(centred, box, cv2.TM_CCORR) / n_px
+    mean_sq = cv2.matchTemplate(centred * centred, box, cv2.TM_CCORR) / n_px
+    window_std = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0))
+    ncc[window_std < MIN_WINDOW_STD_RATIO * float(np.std(tpl))] = -1.0
+    return np.minimum(ncc, 1.0), u_lo, v_lo
+
+
+def _refine(ncc: np.ndarray, iv: int, iu: int, u0: int, v0: int) -> np.ndarray:
+    peak = float(ncc[iv, iu])
+    du = dv = 0.0
+    if 0 < iu < ncc.shape[1] - 1:
+        du = _parabola_offset(ncc[iv, iu - 1], peak, ncc[iv, iu + 1])
+    if 0 < iv < ncc.shape[0] - 1:
+        dv = _parabola_offset(ncc[iv - 1, iu], peak, ncc[iv + 1, iu])
+    return np.array([u0 + iu + du, v0 + iv + dv], dtype=np.float64)
+
+
+def _local_maxima(ncc: np.ndarray) -> np.ndarray:
+    """Return the (iv, iu) of the 3 x 3 local maxima, best first (ties: raster order)."""
+    is_max = (ncc >= cv2.dilate(ncc, np.ones((3, 3), np.uint8))) & (ncc > -1.0)
+    iv, iu = np.nonzero(is_max)
+    order = np.argsort(-ncc[iv, iu], kind="stable")
+    return np.stack([iv[order], iu[order]], axis=1)
+
+
 def match_template(
     image: np.ndarray,
     template: np.ndarray,
@@ -188,50 +247,72 @@ def match_template(
         Sub-pixel centre, peak correlation and runner-up; not found when the window leaves
         no room for the template inside the image.
     """
-    img = as_float_image(image)
-    tpl = as_float_image(template)
-    s = tpl.shape[0]
-    if tpl.shape != (s, s) or s % 2 != 1:
-        raise ValueError(f"template must be square with an odd side, got {tpl.shape}")
-    if radius < 1:
-        raise ValueError(f"search radius must be >= 1 px, got {radius}")
-    r = s // 2
-    h, w = img.shape
-    gu, gv = float(uv_guess[0]), float(uv_guess[1])
-    if not (np.isfinite(gu) and np.isfinite(gv)):
+    surface = _ncc_surface(image, template, uv_guess, radius)
+    if surface is None:
         return _NOT_FOUND
-    cu, cv = int(round(gu)), int(round(gv))
-    # Range of template-centre positions searched, clipped to the image.
-    u_lo, u_hi = max(cu - radius, r), min(cu + radius, w - 1 - r)
-    v_lo, v_hi = max(cv - radius, r), min(cv + radius, h - 1 - r)
-    if u_lo > u_hi or v_lo > v_hi:
-        return _NOT_FOUND
-    window = img[v_lo - r : v_hi + r + 1, u_lo - r : u_hi + r + 1]
-    ncc = cv2.matchTemplate(window, tpl, cv2.TM_CCOEFF_NORMED)
-    ncc = np.nan_to_num(ncc, nan=-1.0, posinf=-1.0, neginf=-1.0)
-    # OpenCV returns 0 or +-1 where the image window is (nearly) flat; such positions
-    # hold no evidence: rule out windows much flatter than the template.
-    centred = window - np.float32(window.mean())
-    box = np.ones_like(tpl)
-    n_px = float(s * s)
-    mean = cv2.matchTemplate(centred, box, cv2.TM_CCORR) / n_px
-    mean_sq = cv2.matchTemplate(centred * centred, box, cv2.TM_CCORR) / n_px
-    window_std = np.sqrt(np.maximum(mean_sq - mean * mean, 0.0))
-    ncc[window_std < MIN_WINDOW_STD_RATIO * float(np.std(tpl))] = -1.0
+    ncc, u0, v0 = surface
     iv, iu = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
-    peak = float(ncc[iv, iu])
-    du = dv = 0.0
-    if 0 < iu < ncc.shape[1] - 1:
-        du = _parabola_offset(ncc[iv, iu - 1], peak, ncc[iv, iu + 1])
-    if 0 < iv < ncc.shape[0] - 1:
-        dv = _parabola_offset(ncc[iv - 1, iu], peak, ncc[iv + 1, iu])
-    uv = np.array([u_lo + iu + du, v_lo + iv + dv], dtype=np.float64)
+    uv = _refine(ncc, iv, iu, u0, v0)
     # Runner-up: the best *other* local maximum (3 x 3), the peak's neighbours excluded.
     local_max = ncc >= cv2.dilate(ncc, np.ones((3, 3), np.uint8))
     local_max[max(iv - 1, 0) : iv + 2, max(iu - 1, 0) : iu + 2] = False
     others = ncc[local_max]
     runner_up = float(others.max()) if others.size else -1.0
-    return Match(uv=uv, score=min(peak, 1.0), runner_up=min(runner_up, 1.0))
+    return Match(uv=uv, score=float(ncc[iv, iu]), runner_up=runner_up)
+
+
+def match_template_peaks(
+    image: np.ndarray,
+    template: np.ndarray,
+    uv_guess: np.ndarray,
+    radius: int,
+    *,
+    n_peaks: int = 5,
+    min_score: float = -1.0,
+    min_separation: float | None = None,
+) -> list[Match]:
+    """Return the best few distinct correlation peaks of ``template`` near ``uv_guess``.
+
+    Where the best peak alone is ambiguous (an edge, a repeated pattern, a static
+    background that the template also contains), a caller can choose among the candidates
+    with other evidence (e.g. epipolar consistency with another view).
+
+    Parameters
+    ----------
+    image, template, uv_guess, radius
+        As in :func:`match_template`.
+    n_peaks : int, optional
+        Most peaks returned.
+    min_score : float, optional
+        Peaks with a lower correlation are left out.
+    min_separation : float, optional
+        Peaks closer than this (px) to a better one are left out; default a quarter of the
+        template side (at least 2 px).
+
+    Returns
+    -------
+    list of Match
+        Sub-pixel peaks, best first; ``runner_up`` of each is the next peak's score (-1 for
+        the last).
+    """
+    surface = _ncc_surface(image, template, uv_guess, radius)
+    if surface is None:
+        return []
+    ncc, u0, v0 = surface
+    sep = max(2.0, template.shape[0] / 4.0) if min_separation is None else float(min_separation)
+    kept: list[np.ndarray] = []
+    for iv, iu in _local_maxima(ncc):
+        if ncc[iv, iu] < min_score or len(kept) >= n_peaks:
+            break
+        if any(abs(iv - k[0]) < sep and abs(iu - k[1]) < sep for k in kept):
+            continue
+        kept.append(np.array([iv, iu]))
+    scores = [float(ncc[iv, iu]) for iv, iu in kept]
+    return [
+        Match(uv=_refine(ncc, iv, iu, u0, v0), score=scores[i],
+              runner_up=scores[i + 1] if i + 1 < len(scores) else -1.0)
+        for i, (iv, iu) in enumerate(kept)
+    ]
 
 
 def corner_response(image: np.ndarray, *, block_size: int = 5, sigma: float = 1.0) -> np.ndarray:

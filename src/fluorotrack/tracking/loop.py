@@ -17,6 +17,10 @@ For each frame ``k`` of the run, in tracking order (forwards, or backwards with
      bridged; the fall-back of ``template``.
    - ``previous``: the last good pose, when only one good frame is known.
 
+   When templates give a pose, it is kept only if its score ``S_i`` (Eq. 1, computed on
+   this frame's edge images) is at least that of the fall-back guess (``velocity`` or
+   ``previous``); otherwise the fall-back is used and the record says so.
+
 2. **Registration** of all bones together from the predictions
    (:class:`fluorotrack.registration.solve.FrameRegistrar`).
 3. **Status** per bone (:mod:`.status`): ``ok``, ``low-score`` or ``failed``.
@@ -408,10 +412,12 @@ class Tracker:
             if status != FAILED:
                 state[name].add_good(frame, poses[(frame, name)], rec["scores"][name])
 
-    def _predict(self, k: int, name: str, st: _BoneState, start: np.ndarray,
-                 images_k: Mapping[str, np.ndarray]) -> tuple[np.ndarray, str, dict[str, Any]]:
+    def _predict(
+        self, k: int, name: str, st: _BoneState, start: np.ndarray,
+        images_k: Mapping[str, np.ndarray],
+    ) -> tuple[np.ndarray, str, dict[str, Any], tuple[np.ndarray, str] | None]:
         if not st.good:
-            return start, "initial", {}
+            return start, "initial", {}, None
         f_last, tf_last = st.good[-1]
         centre = self.bones[name].centroid
         if len(st.good) == 2:
@@ -421,9 +427,9 @@ class Tracker:
         else:
             guess, fallback = tf_last, "previous"
         if self.options.predictor == "previous":
-            return tf_last, "previous", {}
+            return tf_last, "previous", {}, None
         if self.options.predictor == "velocity" or st.landmarks is None:
-            return guess, fallback, {}
+            return guess, fallback, {}, None
         pred = predict_by_templates(
             self.cameras, st.landmarks, tf_last, self.corrected(f_last), images_k,
             tf_guess=guess, options=self.options.template,
@@ -433,22 +439,45 @@ class Tracker:
                 "from_frame": f_last}
         if pred.tf_world_bone is None:
             info["reason"] = pred.reason
-            return guess, fallback, info
+            return guess, fallback, info, None
         info["rms_mm"] = pred.rms_mm
-        return pred.tf_world_bone, "template", info
+        return pred.tf_world_bone, "template", info, (guess, fallback)
+
+    def _choose(self, prepared: Any, predicted: dict[str, np.ndarray],
+                predictor: dict[str, str], info: dict[str, dict[str, Any]],
+                alternative: Mapping[str, tuple[np.ndarray, str]]) -> None:
+        """Keep, per bone, the template or the fall-back guess with the higher ``S_i``."""
+        names = list(self.bones)
+        alt_poses = {n: alternative[n][0] if n in alternative else predicted[n] for n in names}
+        sim_t = self.registrar.similarity(prepared, [predicted[n] for n in names])
+        sim_a = self.registrar.similarity(prepared, [alt_poses[n] for n in names])
+        for i, name in enumerate(names):
+            if name not in alternative:
+                continue
+            s_t = float(sim_t.score(i, predicted[name]))
+            s_a = float(sim_a.score(i, alt_poses[name]))
+            info[name]["score_template"] = s_t
+            info[name]["score_" + alternative[name][1]] = s_a
+            if s_a > s_t:
+                predicted[name], predictor[name] = alternative[name]
+                info[name]["reason"] = f"{alternative[name][1]} guess scores higher"
 
     def _track_frame(self, k: int, state: dict[str, _BoneState],
                      start: Mapping[str, np.ndarray], *, is_first: bool
                      ) -> tuple[list[PoseRow], dict[str, Any]]:
         raw = self.raw_images(k)
         images_k = self.corrected(k, raw)
-        predicted, predictor, pred_info = {}, {}, {}
-        for name, st in state.items():
-            predicted[name], predictor[name], pred_info[name] = self._predict(
-                k, name, st, start[name], images_k
-            )
         prepared = self.registrar.prepare(raw, frame=k)
         edge_pixels = {c: int(np.count_nonzero(e)) for c, e in prepared.edges.items()}
+        predicted, predictor, pred_info, alternative = {}, {}, {}, {}
+        for name, st in state.items():
+            predicted[name], predictor[name], pred_info[name], alt = self._predict(
+                k, name, st, start[name], images_k
+            )
+            if alt is not None:
+                alternative[name] = alt
+        if alternative:
+            self._choose(prepared, predicted, predictor, pred_info, alternative)
         result: FrameResult = self.registrar.register(prepared, predicted, frame=k)
         status, reason, rows = {}, {}, []
         new_landmarks: dict[str, list[list[float]]] = {}

@@ -18,6 +18,7 @@ makes a resumed tracking run identical to an uninterrupted one.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -33,7 +34,14 @@ from fluorotrack.geometry.transforms import (
     transform_to_params,
 )
 from fluorotrack.geometry.triangulation import reprojection_rms, triangulate
-from fluorotrack.imaging.templates import extract_template, match_template, template_size_for
+from fluorotrack.imaging.templates import (
+    extract_template,
+    match_template_peaks,
+    template_size_for,
+)
+
+#: Most landmark triples a rigid-motion consensus tries.
+_MAX_TRIPLES = 200
 
 
 def constant_velocity(
@@ -92,14 +100,19 @@ class TemplateOptions:
         Half-width of the search window around the guess, px; None: four template sides.
     min_correlation : float
         Matches whose peak correlation is below this are ignored.
-    min_distinctness : float
-        Matches whose peak exceeds the window's next local maximum of the correlation by
-        less than this are ambiguous (an edge, a repeated pattern) and ignored.
+    n_peaks : int
+        Correlation peaks kept per landmark and view (best first, at least a quarter
+        template apart); the combination of peaks across views that triangulates
+        consistently with the highest summed correlation is the landmark's match. A
+        template whose best peak is wrong (an edge, a repeated pattern, overlapping static
+        tissue) is still matched when a lower peak agrees with the other view.
     max_reprojection_px : float
-        A landmark whose two matches do not triangulate consistently (RMS reprojection error
-        above this, px: an epipolar mismatch) is ignored.
+        Peaks whose combination triangulates with an RMS reprojection error above this (px:
+        an epipolar mismatch) are not a match.
     max_residual_mm : float
-        Landmarks farther than this from the rigid fit are dropped and the fit repeated.
+        The motion is the one most landmarks agree on within this distance (a consensus
+        over landmark triples); the others are outliers, and the motion is refitted to the
+        agreeing ones.
     min_landmarks : int
         Fewest matched, consistent landmarks accepted (at least 3, not collinear).
     min_contrast : float
@@ -110,7 +123,7 @@ class TemplateOptions:
     template_px: int | None = None
     search_px: int | None = None
     min_correlation: float = 0.6
-    min_distinctness: float = 0.02
+    n_peaks: int = 5
     max_reprojection_px: float = 3.0
     max_residual_mm: float = 2.0
     min_landmarks: int = 3
@@ -125,6 +138,8 @@ class TemplateOptions:
             raise ValueError(f"min_correlation must be in [-1, 1], got {self.min_correlation}")
         if self.min_landmarks < 3:
             raise ValueError(f"min_landmarks must be >= 3, got {self.min_landmarks}")
+        if self.n_peaks < 1:
+            raise ValueError(f"n_peaks must be >= 1, got {self.n_peaks}")
 
     def template_size(self, camera: Camera) -> int:
         """Return the template side used in ``camera``'s images, px."""
@@ -215,65 +230,95 @@ def predict_by_templates(
         raise InputError("template prediction: needs at least two cameras")
     p_last = apply_transform(tf_last, landmarks)
     p_guess = apply_transform(tf_guess, landmarks)
-    uv_new = np.full((len(names), n, 2), np.nan)
-    corr: dict[str, np.ndarray] = {}
+    projections = [cameras[name].P for name in names]
+    # Candidate peaks per landmark and view.
+    peaks: list[list[list]] = [[[] for _ in names] for _ in range(n)]
     for c, name in enumerate(names):
         cam = cameras[name]
         size = options.template_size(cam)
         radius = max(1, int(round(options.search_radius(cam) * search_scale)))
         uv_last = cam.project(p_last)
         uv_guess = cam.project(p_guess)
-        corr[name] = np.full(n, np.nan)
         min_std = options.min_contrast * float(np.std(images_last[name]))
         for i in range(n):
             tpl = extract_template(images_last[name], uv_last[i], size, min_std=min_std)
             if tpl is None:
                 continue
-            match = match_template(images_next[name], tpl, uv_guess[i], radius)
-            corr[name][i] = match.score
-            if (
-                match.found
-                and match.score >= options.min_correlation
-                and match.distinctness >= options.min_distinctness
-            ):
-                uv_new[c, i] = match.uv
+            peaks[i][c] = match_template_peaks(
+                images_next[name], tpl, uv_guess[i], radius, n_peaks=options.n_peaks,
+                min_score=options.min_correlation,
+            )
+    # Per landmark, the combination of peaks (one per view) that triangulates consistently
+    # (RMS reprojection error <= max_reprojection_px) with the highest summed correlation.
+    uv_new = np.full((len(names), n, 2), np.nan)
+    points = np.full((n, 3), np.nan)
+    corr = {name: np.full(n, np.nan) for name in names}
+    for i in range(n):
+        if any(not view for view in peaks[i]):
+            continue
+        combos = list(itertools.product(*peaks[i]))
+        uv = np.stack([[m.uv for m in combo] for combo in combos], axis=1)  # (views, K, 2)
+        xyz = triangulate(projections, uv, refine=True)
+        rms = reprojection_rms(projections, xyz, uv)
+        total = np.array([sum(m.score for m in combo) for combo in combos])
+        total[~(np.isfinite(rms) & (rms <= options.max_reprojection_px))] = -np.inf
+        best = int(np.argmax(total))
+        if not np.isfinite(total[best]):
+            continue
+        uv_new[:, i] = uv[:, best]
+        points[i] = xyz[best]
+        for c, name in enumerate(names):
+            corr[name][i] = combos[best][c].score
     result_uv = {name: uv_new[c] for c, name in enumerate(names)}
+    matched = np.all(np.isfinite(points), axis=1)
 
     def failed(reason: str, n_matched: int) -> TemplatePrediction:
         return TemplatePrediction(None, n, n_matched, float("nan"), reason, result_uv, corr)
 
-    seen = np.all(np.isfinite(uv_new), axis=(0, 2))
-    if int(seen.sum()) < options.min_landmarks:
-        return failed(f"{int(seen.sum())} of {n} landmarks matched in every view", int(seen.sum()))
-    projections = [cameras[name].P for name in names]
-    points = np.full((n, 3), np.nan)
-    points[seen] = triangulate(projections, uv_new[:, seen], refine=True)
-    rms_px = np.full(n, np.inf)
-    rms_px[seen] = reprojection_rms(projections, points[seen], uv_new[:, seen])
-    keep = seen & np.all(np.isfinite(points), axis=1) & (rms_px <= options.max_reprojection_px)
-    fit = None
-    for _ in range(3):
-        if int(keep.sum()) < options.min_landmarks:
-            return failed(
-                f"{int(keep.sum())} of {n} landmarks matched consistently", int(keep.sum())
-            )
-        try:
-            fit = fit_rigid(p_last[keep], points[keep])
-        except InputError as exc:
-            return failed(f"rigid fit: {exc}", int(keep.sum()))
-        residuals = np.full(n, np.inf)
-        residuals[keep] = np.linalg.norm(
-            apply_transform(fit.tf_dst_src, p_last[keep]) - points[keep], axis=1
+    if int(matched.sum()) < options.min_landmarks:
+        return failed(
+            f"{int(matched.sum())} of {n} landmarks matched consistently in every view",
+            int(matched.sum()),
         )
-        limit = max(options.max_residual_mm, 3.0 * float(np.median(residuals[keep])))
-        limit = min(limit, 3.0 * options.max_residual_mm)
-        outliers = keep & (residuals > limit)
-        if not outliers.any():
-            break
-        keep &= ~outliers
-    else:
-        return failed("landmarks disagree on the motion (outliers after 3 fits)", int(keep.sum()))
-    assert fit is not None
+    idx = np.flatnonzero(matched)
+    keep = _ransac_rigid(p_last[idx], points[idx], options.max_residual_mm)
+    if keep is None or int(keep.sum()) < options.min_landmarks:
+        got = 0 if keep is None else int(keep.sum())
+        return failed(f"{got} of {n} landmarks agree on one rigid motion", got)
+    try:
+        fit = fit_rigid(p_last[idx[keep]], points[idx[keep]])
+    except InputError as exc:
+        return failed(f"rigid fit: {exc}", int(keep.sum()))
     tf_pred = fit.tf_dst_src @ tf_last
     tf_pred[3] = [0.0, 0.0, 0.0, 1.0]
     return TemplatePrediction(tf_pred, n, int(keep.sum()), float(fit.rms), "", result_uv, corr)
+
+
+def _ransac_rigid(src: np.ndarray, dst: np.ndarray, tolerance_mm: float) -> np.ndarray | None:
+    """Return the inliers of the rigid motion that most point pairs agree on.
+
+    Every triple of pairs (at most ``_MAX_TRIPLES``, drawn with a fixed seed, so the result
+    is deterministic) proposes a motion; the one with the most pairs within
+    ``tolerance_mm`` (ties: the smaller RMS) wins. None when no triple spans a plane.
+    """
+    m = src.shape[0]
+    triples = list(itertools.combinations(range(m), 3))
+    if len(triples) > _MAX_TRIPLES:
+        rng = np.random.default_rng(0)
+        pick = rng.choice(len(triples), size=_MAX_TRIPLES, replace=False)
+        triples = [triples[j] for j in sorted(pick)]
+    best: tuple[int, float] | None = None
+    best_mask = None
+    for tri in triples:
+        try:
+            fit = fit_rigid(src[list(tri)], dst[list(tri)])
+        except InputError:
+            continue
+        d = np.linalg.norm(apply_transform(fit.tf_dst_src, src) - dst, axis=1)
+        inliers = d <= tolerance_mm
+        if not inliers.any():
+            continue
+        key = (int(inliers.sum()), -float(np.sqrt(np.mean(d[inliers] ** 2))))
+        if best is None or key > best:
+            best, best_mask = key, inliers
+    return best_mask
