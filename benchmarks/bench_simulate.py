@@ -29,20 +29,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
 
-    from fluorotrack.data import VERTEBRAE, fetch_ct
     from fluorotrack.imaging.drr import render_drr
-    from fluorotrack.models.volume import read_volume
     from fluorotrack.simulate.formation import FormationSettings, form_image, window_for
     from fluorotrack.simulate.geometry import BiplaneGeometry, camera_rays
     from fluorotrack.simulate.motion import make_motion
-    from fluorotrack.simulate.trial import render_bones
-    from fluorotrack.simulate.volumes import build_scene
+    from fluorotrack.simulate.trial import load_scene, render_bones
 
     binning = 16 if args.smoke else 2
     repeats = 1 if args.smoke else max(args.repeats, 1)
-    paths = fetch_ct(quiet=True)
-    ct, labels = read_volume(paths.ct), read_volume(paths.mask)
-    scene = build_scene(ct, labels, dict(VERTEBRAE), fov="limb")
+    scene, _ = load_scene("spine4-static")  # the trials' scene (cached after a first build)
     geometry = BiplaneGeometry(binning=binning)
     rays = camera_rays(geometry)
     names = list(scene.bones)

@@ -197,6 +197,43 @@ def attach_cached_sdf(bone: BoneModel, mesh_path: Path) -> None:
     tmp.replace(path)
 
 
+def load_scene(
+    preset: str, *, fov: str | None = None, limb_radius_mm: float = 40.0,
+    bone_gain: float = 3.0,
+) -> tuple[Scene, str]:
+    """Return the real CT's scene for a preset (cached) and its cache key.
+
+    Parameters
+    ----------
+    preset : str
+        Preset name: its moving and hidden bones (``calibration``: T11-L2 at rest).
+    fov : {"limb", "thorax"}, optional
+        Default: the preset's.
+    limb_radius_mm, bone_gain : float
+        See :func:`fluorotrack.simulate.volumes.build_scene`.
+
+    Returns
+    -------
+    scene : Scene
+    key : str
+    """
+    p = get_preset(preset)
+    ct_paths = fetch_ct(quiet=True)
+    moving = p.moving if p.moving else SPINE4
+    scene_args = {
+        "moving": {n: VERTEBRAE[n] for n in moving},
+        "hidden": {n: VERTEBRAE[n] for n in p.hidden},
+        "no_contrast": soft_organ_labels(ct_paths.structures),
+        "bone_labels": soft_organ_labels(ct_paths.structures, ("vertebrae", "ribs", "skeleton")),
+        "fov": fov or p.fov,
+        "limb_radius_mm": float(limb_radius_mm),
+        "bone_gain": float(bone_gain),
+    }
+    key = _key([CT_FILES["cxr.nii.gz"][1], CT_FILES["mask.nii.gz"][1], scene_args,
+                code_version()])
+    return cached_scene(ct_paths.ct, ct_paths.mask, key, **scene_args), key
+
+
 def background_line_integrals(
     scene: Scene, rays: dict[str, RayGeometry], *, scene_key: str
 ) -> tuple[dict[str, np.ndarray], dict[str, float], bool]:
@@ -444,20 +481,9 @@ def simulate(
     if not calibration_only and n_frames < 1:
         raise InputError(f"frames: need at least 1, got {n_frames}")
     moving = preset.moving if preset.moving else SPINE4
-    ct_paths = fetch_ct(quiet=True)
     t0 = time.perf_counter()
-    scene_args = {
-        "moving": {n: VERTEBRAE[n] for n in moving},
-        "hidden": {n: VERTEBRAE[n] for n in preset.hidden},
-        "no_contrast": soft_organ_labels(ct_paths.structures),
-        "bone_labels": soft_organ_labels(ct_paths.structures, ("vertebrae", "ribs", "skeleton")),
-        "fov": fov,
-        "limb_radius_mm": float(options.limb_radius_mm),
-        "bone_gain": float(options.bone_gain),
-    }
-    scene_key = _key([CT_FILES["cxr.nii.gz"][1], CT_FILES["mask.nii.gz"][1], scene_args,
-                      code_version()])
-    scene = cached_scene(ct_paths.ct, ct_paths.mask, scene_key, **scene_args)
+    scene, scene_key = load_scene(preset.name, fov=fov, limb_radius_mm=options.limb_radius_mm,
+                                  bone_gain=options.bone_gain)
     t_scene = time.perf_counter() - t0
     rays = camera_rays(options.geometry)
     cameras = cameras_from_rays(rays)
