@@ -203,7 +203,8 @@ def compute_errors(
         have = [
             k for k in keys if k in est_by_frame and np.all(np.isfinite(est_by_frame[k]))
         ]
-        missing[bone] = [k for k in keys if k not in set(have)]
+        have_set = set(have)
+        missing[bone] = [k for k in keys if k not in have_set]
         failed[bone] = [k for k in keys if is_failed_status(status.get((k, bone), ""))]
         if not have:
             continue
