@@ -4,18 +4,22 @@ Figures (issue 5 acceptance):
 
 - ``spine4-static`` (T11-L2 articulated, 5 static frames, 1344 x 1104 px at binning 2),
   registered frame by frame from the simulator's ``initial/poses.csv`` (truth perturbed by
-  2 mm / 2 deg, seeded), with each similarity mode (``paper``: Eq. 1 on Canny edges;
-  ``gradient``: our gradient-magnitude correlation) with and without the penetration
-  penalty of Eq. 2. Per bone and pooled: mean absolute error per axis (dx, dy, dz mm in the
+  2 mm / 2 deg, seeded), with each setting of :data:`CONFIGS` (``paper``: the paper's
+  method, Eq. 1 on Canny edges and the penalty of Eq. 2 throughout; without the penalty;
+  with the penalty in the finest stage only; ``gradient``: our gradient-magnitude
+  correlation). Per bone and pooled: mean absolute error per axis (dx, dy, dz mm in the
   bone's true anatomical axes; theta, phi, psi deg, y-x-z Euler angles of
   ``R_true^T R_est``), next to the do-nothing baseline (the initial poses as result), and
   against the paper's static 0.27 mm / 0.24 deg.
-- ``single-L1`` (L1 alone, unarticulated): the same per mode.
+- ``single-L1`` (L1 alone, unarticulated): the same for :data:`SINGLE`.
+- ``spine4-static`` again on images ray-cast through the voxelised meshes at the true poses
+  (:func:`mesh_images`), for :data:`IDEAL`: the method's own accuracy when the images agree
+  with the bone models.
 - speed: seconds per frame (4 bones, 1344 x 1104) and objective evaluations per second.
 
 Trials are simulated once into ``cache_dir()/bench-register/`` and reused, or given with
-``--spine4`` / ``--single``. ``--smoke``: ``single-L1`` at binning 8 over 1 frame, paper mode
-only (its figures mean nothing).
+``--spine4`` / ``--single``. ``--smoke``: ``single-L1`` at binning 8 over 1 frame, paper
+setting only (its figures mean nothing).
 
 Run: ``python benchmarks/bench_register.py [--smoke]`` (tables on stderr, JSON on stdout) or
 ``python -m benchmarks register``.
@@ -33,6 +37,21 @@ import numpy as np
 
 AXES = ("dx_mm", "dy_mm", "dz_mm", "theta_deg", "phi_deg", "psi_deg")
 PAPER_STATIC = {"translation_mm": 0.27, "rotation_deg": 0.24}
+
+#: Registration settings compared (RegistrationOptions fields).
+CONFIGS: dict[str, dict] = {
+    "paper": {"similarity": "paper"},
+    "paper-no-penalty": {"similarity": "paper", "use_penalty": False},
+    "paper-penalty-last": {"similarity": "paper", "penalty_stages": "last"},
+    "gradient-penalty-last": {"similarity": "gradient", "gaussian_sigma": 1.5,
+                              "penalty_stages": "last"},
+    "gradient-no-penalty": {"similarity": "gradient", "gaussian_sigma": 1.5,
+                            "use_penalty": False},
+}
+#: Settings also run on single-L1 (one bone: no penalty involved).
+SINGLE = ("paper", "gradient-no-penalty")
+#: Settings also run on images rendered from the meshes themselves.
+IDEAL = ("paper", "paper-no-penalty", "paper-penalty-last")
 
 
 def _trial(preset: str, binning: int, frames: int | None, given: str | None) -> Path:
@@ -70,7 +89,47 @@ def _summary(truth: dict, result: dict, frames: dict, unarticulated: list[str]) 
     }
 
 
-def _run(trial_path: Path, mode: str, penalty: bool, frames: list[int] | None) -> dict:
+def mesh_images(trial_path: Path, frames: list[int], *, seed: int = 0) -> list[dict]:
+    """Radiographs ray-cast through the voxelised meshes at the true poses (same cameras).
+
+    These images agree exactly with the bone models (the simulator's CT-based images do
+    not: bone edges there come from the CT and its label mask); they separate the error of
+    the method from the error of the image model. Attenuation 0.03/mm inside the mesh with
+    a one-voxel partial-volume edge (0.5 mm voxels), 1 % Gaussian noise.
+    """
+    from fluorotrack.imaging.drr import RayGeometry, render_drr
+    from fluorotrack.io.poses import poses_by_bone, read_poses_csv
+    from fluorotrack.io.trial import load_trial
+    from fluorotrack.models.sdf import SignedDistanceField
+
+    trial = load_trial(trial_path)
+    truth = poses_by_bone(read_poses_csv(trial.truth))
+    volumes = {}
+    for name, bone in trial.load_bones().items():
+        sdf = SignedDistanceField.from_mesh(bone.vertices, bone.faces, spacing=0.5, margin=2.0)
+        affine = np.diag([0.5, 0.5, 0.5, 1.0])
+        affine[:3, 3] = sdf.origin
+        volumes[name] = (np.clip(0.5 - sdf.values / 0.5, 0, 1).astype(np.float32) * 0.03, affine)
+    rng = np.random.default_rng(seed)
+    out = []
+    for f in frames:
+        images = {}
+        for c, cam in trial.cameras.items():
+            inv = np.linalg.inv(np.asarray(cam.P)[:, :3])
+            centre = inv @ np.array([cam.width / 2, cam.height / 2, 1.0])
+            rays = RayGeometry(cam.source_position, inv * (2000.0 / np.linalg.norm(centre)),
+                               cam.width, cam.height)
+            line = np.zeros((cam.height, cam.width))
+            for name, (mu, affine) in volumes.items():
+                render_drr(mu, affine, rays, tf_world_volume=truth[name][f], out=line)
+            img = np.exp(-line) + rng.normal(0.0, 0.01, line.shape)
+            images[c] = np.clip(img * 50000.0, 0, 65535).astype(np.uint16)
+        out.append(images)
+    return out
+
+
+def _run(trial_path: Path, settings: dict, frames: list[int] | None,
+         images: list[dict] | None = None) -> dict:
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
     from fluorotrack.io.trial import load_trial
     from fluorotrack.registration.solve import RegistrationOptions, registrar_from_trial
@@ -78,7 +137,7 @@ def _run(trial_path: Path, mode: str, penalty: bool, frames: list[int] | None) -
     trial = load_trial(trial_path)
     initial = poses_by_bone(read_poses_csv(trial.root / "initial" / "poses.csv"))
     truth = poses_by_bone(read_poses_csv(trial.truth))
-    options = RegistrationOptions(similarity=mode, use_penalty=penalty)
+    options = RegistrationOptions(**settings)
     t0 = time.perf_counter()
     registrar = registrar_from_trial(trial, options)
     setup_s = time.perf_counter() - t0
@@ -87,8 +146,9 @@ def _run(trial_path: Path, mode: str, penalty: bool, frames: list[int] | None) -
     frames = list(range(trial.n_frames)) if frames is None else frames
     result: dict[str, dict[int, np.ndarray]] = {b: {} for b in names}
     seconds, evaluations, iterations, penetration = [], [], [], []
-    for f in frames:
-        prepared = registrar.prepare(trial.read_frame(f), frame=f)
+    for k, f in enumerate(frames):
+        raw = trial.read_frame(f) if images is None else images[k]
+        prepared = registrar.prepare(raw)
         res = registrar.register(prepared, {b: initial[b][f] for b in names}, frame=f)
         for b in names:
             result[b][f] = res.poses[b]
@@ -101,8 +161,8 @@ def _run(trial_path: Path, mode: str, penalty: bool, frames: list[int] | None) -
     sub_init = {b: {f: initial[b][f] for f in frames} for b in names}
     unart = names if len(names) == 1 else []
     return {
-        "mode": mode,
-        "penalty": penalty,
+        "settings": settings,
+        "images": "simulator" if images is None else "mesh",
         "frames": len(frames),
         "bones": len(names),
         "image": f"{trial.cameras[next(iter(trial.cameras))].width}x"
@@ -122,7 +182,7 @@ def _table(run: dict) -> str:
     bones = list(run["result"]["bones"])
     head = f"{'':<11}" + "".join(f"{b:>16}" for b in bones)
     lines = [
-        f"-- {run['mode']} mode, penalty {'on' if run['penalty'] else 'off'}: "
+        f"-- {run.get('trial', '')} ({run['images']} images) {run['settings']}: "
         f"{run['frames']} frames, {run['image']} px, {run['seconds_per_frame']:.1f} s/frame, "
         f"{run['evaluations_per_second']:.0f} evaluations/s "
         "(result | do-nothing baseline, mean absolute error)",
@@ -150,37 +210,43 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--spine4", default=None, help="existing spine4-static trial folder")
     parser.add_argument("--single", default=None, help="existing single-L1 trial folder")
     parser.add_argument("--binning", type=int, default=2, help="detector binning (2: 1344 px)")
-    parser.add_argument("--modes", default="paper,gradient", help="similarity modes to run")
     parser.add_argument("--frames", type=int, default=None, help="first N frames only")
     args = parser.parse_args(argv)
     out: dict = {"runs": []}
     if args.smoke:
         path = _trial("single-L1", 8, 1, args.single)
-        run = _run(path, "paper", True, [0])
+        run = _run(path, {"similarity": "paper"}, [0])
+        run["trial"], run["name"] = "smoke", "paper"
         print(_table(run), file=sys.stderr)
         out["runs"].append(run)
         return _figures(out)
-    modes = [m for m in args.modes.split(",") if m]
-    frames = None if args.frames is None else list(range(args.frames))
     spine = _trial("spine4-static", args.binning, None, args.spine4)
     single = _trial("single-L1", args.binning, None, args.single)
-    for mode in modes:
-        for penalty in (True, False):
-            run = _run(spine, mode, penalty, frames)
-            run["trial"] = "spine4-static"
-            print(_table(run), file=sys.stderr, flush=True)
-            out["runs"].append(run)
-        run = _run(single, mode, True, frames)
-        run["trial"] = "single-L1"
+    n_spine = _n_frames(spine) if args.frames is None else args.frames
+    n_single = _n_frames(single) if args.frames is None else args.frames
+    plan = [(name, "spine4-static", spine, cfg, None) for name, cfg in CONFIGS.items()]
+    plan += [(name, "single-L1", single, CONFIGS[name], None) for name in SINGLE]
+    ideal = mesh_images(spine, list(range(n_spine)))
+    plan += [(name, "spine4-static", spine, CONFIGS[name], ideal) for name in IDEAL]
+    for name, label, path, cfg, images in plan:
+        n = n_single if label == "single-L1" else n_spine
+        run = _run(path, cfg, list(range(n)), images)
+        run["trial"], run["name"] = label, name
         print(_table(run), file=sys.stderr, flush=True)
         out["runs"].append(run)
     return _figures(out)
 
 
+def _n_frames(path: Path) -> int:
+    from fluorotrack.io.trial import load_trial
+
+    return load_trial(path).n_frames
+
+
 def _figures(out: dict) -> dict:
     figures: dict = {}
     for run in out["runs"]:
-        key = f"{run.get('trial', 'smoke')}.{run['mode']}.{'penalty' if run['penalty'] else 'free'}"
+        key = f"{run['trial']}.{run['images']}.{run['name']}"
         figures[key] = {
             "translation_mm": run["result"]["translation_mm"],
             "rotation_deg": run["result"]["rotation_deg"],

@@ -107,3 +107,43 @@ def test_camera_settings_thresholds_and_trapezoid(fine_cameras, lump, one_bone_i
     on_moved = e_moved[:, 40:280] > 0
     assert (on_plain & on_moved).sum() > 0.95 * on_plain.sum()
     assert (on_plain & on_moved).sum() > 0.95 * on_moved.sum()
+
+
+def test_penalty_tolerance_and_stage_options(phantoms):
+    import trimesh
+
+    from fluorotrack.models.bone import BoneModel
+    from fluorotrack.registration.penalty import PenetrationPenalty
+
+    m = trimesh.creation.icosphere(subdivisions=3, radius=10.0)
+    a = BoneModel("a", m.vertices, m.faces, np.eye(4))
+    tf = np.eye(4)
+    tf[0, 3] = 19.0  # 1 mm overlap
+    assert PenetrationPenalty().depth(a, np.eye(4), a, tf) == pytest.approx(1.0, abs=0.05)
+    assert PenetrationPenalty(tolerance=0.4).depth(a, np.eye(4), a, tf) == pytest.approx(
+        0.6, abs=0.05)
+    assert PenetrationPenalty(tolerance=2.0).depth(a, np.eye(4), a, tf) == 0.0
+    with pytest.raises(InputError, match="penalty_stages"):
+        RegistrationOptions(penalty_stages="first")
+    with pytest.raises(InputError, match="tolerance"):
+        RegistrationOptions(penalty_tolerance_mm=-1.0)
+
+
+def test_staged_penalty_and_pyramid_are_recorded(phantoms, fine_cameras):
+    a = phantoms.make_bone("a", offset=(0.0, -15.5, 0.0))
+    b = phantoms.make_bone("b", offset=(0.0, 15.5, 0.0))
+    bones = {"a": a, "b": b}
+    truth = {"a": np.eye(4), "b": np.eye(4)}
+    images = phantoms.render_images(fine_cameras, bones, truth, seed=2)
+    rng = np.random.default_rng(7)
+    init = {n: phantoms.perturb(np.eye(4), bones[n].centroid, rng) for n in bones}
+    opts = RegistrationOptions(min_contour_px=10.0, penalty_stages="last", pyramid=True,
+                               steps=(1.0, 0.5, 0.25))
+    res = register_frame(images, fine_cameras, bones, init, options=opts)
+    assert [s["penalty"] for s in res.stages] == [False, False, True]
+    blur = [s["blur_px"] for s in res.stages]
+    assert blur[0] > blur[1] > blur[2] > 0
+    assert res.penetration["a|b"] < 0.05
+    for n in bones:
+        t, r = pose_errors(res.poses[n], truth[n], bones[n].centroid)
+        assert t < 0.5 and r < 2.0, (n, t, r)

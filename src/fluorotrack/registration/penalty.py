@@ -35,10 +35,15 @@ class PenetrationPenalty:
     sdf_spacing : float, optional
         Grid spacing (mm) of the signed distance fields computed on first use and cached
         in ``BoneModel.extra["sdf"]``.
+    tolerance : float, optional
+        Penetration (mm) allowed without cost: the penalty is ``max(0, D - tolerance)``.
+        0 (default) is the paper's ``D_ij``; a tolerance absorbs the small overlaps of
+        segmented meshes that touch in the true pose.
     """
 
-    def __init__(self, sdf_spacing: float = 0.5) -> None:
+    def __init__(self, sdf_spacing: float = 0.5, tolerance: float = 0.0) -> None:
         self.sdf_spacing = float(sdf_spacing)
+        self.tolerance = float(tolerance)
 
     def prepare(self, bones: list[BoneModel]) -> None:
         """Compute (or reuse) the signed distance field of every bone."""
@@ -48,5 +53,6 @@ class PenetrationPenalty:
     def depth(
         self, bone_a: BoneModel, tf_a: np.ndarray, bone_b: BoneModel, tf_b: np.ndarray
     ) -> float:
-        """Return the penetration depth of the pair, mm."""
-        return penetration_depth(bone_a, tf_a, bone_b, tf_b)
+        """Return the penetration depth of the pair beyond the tolerance, mm."""
+        depth = penetration_depth(bone_a, tf_a, bone_b, tf_b)
+        return max(0.0, depth - self.tolerance)

@@ -53,6 +53,7 @@ from fluorotrack.imaging.edges import (
     warp_trapezoid,
 )
 from fluorotrack.models.bone import BoneModel
+from fluorotrack.models.sdf import penetration_depth
 from fluorotrack.registration.optimizer import fd_bfgs
 from fluorotrack.registration.penalty import PenetrationPenalty
 from fluorotrack.registration.similarity import EdgeSimilarity
@@ -72,6 +73,15 @@ class RegistrationOptions:
         Penalty coefficient of Eq. (2) (paper: 1000).
     use_penalty : bool
         Include the penetration penalty.
+    penalty_stages : str
+        ``"all"``: the penalty is part of the objective at every step size (the paper);
+        ``"last"``: only while BFGS runs with the last (finest) step size, so that the
+        bones first follow their edges and the penalty then resolves the remaining
+        overlaps (initial guesses of articulated bones that interpenetrate by millimetres
+        otherwise let the steep penalty, mu = 1000 per mm, dominate the whole search).
+    penalty_tolerance_mm : float
+        Penetration allowed without cost: the penalty uses ``max(0, D_ij - tolerance)``
+        (0 = the paper). ``FrameResult.penetration`` always reports the full ``D_ij``.
     steps : tuple of float
         Finite-difference step sizes, coarse to fine, mm (rotations in mm of arc at the
         bone's radius of gyration); BFGS restarts at each.
@@ -124,6 +134,8 @@ class RegistrationOptions:
 
     mu: float = 1000.0
     use_penalty: bool = True
+    penalty_tolerance_mm: float = 0.0
+    penalty_stages: str = "all"
     steps: tuple[float, ...] = (2.0, 1.0, 0.5, 0.25)
     max_iterations: int = 40
     ftol: float = 1e-7
@@ -159,6 +171,12 @@ class RegistrationOptions:
                 f"[registration] dilation_profile: {self.dilation_profile!r} "
                 "is not 'ramp' or 'flat'"
             )
+        if self.penalty_stages not in ("all", "last"):
+            raise InputError(
+                f"[registration] penalty_stages: {self.penalty_stages!r} is not 'all' or 'last'"
+            )
+        if self.penalty_tolerance_mm < 0:
+            raise InputError("[registration] penalty_tolerance_mm: must be >= 0")
         if self.mu < 0:
             raise InputError(f"[registration] mu: must be >= 0, got {self.mu}")
         if self.max_iterations < 1:
@@ -335,7 +353,9 @@ class FrameRegistrar:
         self.bones = dict(bones)
         self.settings = dict(settings or {})
         self.options = options or RegistrationOptions()
-        self.penalty = PenetrationPenalty(self.options.sdf_spacing)
+        self.penalty = PenetrationPenalty(
+            self.options.sdf_spacing, tolerance=self.options.penalty_tolerance_mm
+        )
         if self.options.use_penalty and len(self.bones) > 1:
             self.penalty.prepare(list(self.bones.values()))
         self._cache: dict[int, PreparedFrame] = {}
@@ -510,6 +530,7 @@ class FrameRegistrar:
         current = [sim]
         opt = self.options
         use_pen = opt.use_penalty and len(bones) > 1 and opt.mu > 0
+        penalised = [use_pen]
         pairs = self._pairs(sim, tf0) if use_pen else []
         partners: dict[int, list[tuple[int, int]]] = {i: [] for i in range(len(bones))}
         for a, b in pairs:
@@ -535,46 +556,47 @@ class FrameRegistrar:
         def objective(x: np.ndarray) -> float:
             tfs = poses_of(x)
             total = sum(current[0].score(i, tfs[i]) for i in range(len(bones)))
-            total -= 2.0 * opt.mu * sum(depth(tfs, a, b) for a, b in pairs)
+            if penalised[0]:
+                total -= 2.0 * opt.mu * sum(depth(tfs, a, b) for a, b in pairs)
             return -total
 
         def block_objective(x: np.ndarray, i: int) -> float:
             tfs = poses_of(x, only=i)
             value = current[0].score(i, tfs[i])
-            value -= 2.0 * opt.mu * sum(depth(tfs, a, b) for a, b in partners[i])
+            if penalised[0]:
+                value -= 2.0 * opt.mu * sum(depth(tfs, a, b) for a, b in partners[i])
             return -value
 
         x0 = np.zeros(6 * len(bones))
         initial_objective = -objective(x0)
-        if not opt.pyramid:
+        px_per_mm = self._px_per_mm(centres) if opt.pyramid else 0.0
+        x, stages, its, evals = x0, [], 0, 1
+        res = None
+        for k, h in enumerate(opt.steps):
+            last = k == len(opt.steps) - 1
+            penalised[0] = use_pen and (opt.penalty_stages == "all" or last)
+            blur = opt.pyramid_scale * h * px_per_mm if opt.pyramid else 0.0
+            current[0] = self.similarity(prepared, tf0, blur_px=blur) if blur > 0 else sim
             res = fd_bfgs(
-                objective, x0, steps=opt.steps, block_fun=block_objective, block_size=6,
+                objective, x, steps=(h,), block_fun=block_objective, block_size=6,
                 max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
                 max_step=opt.max_step,
             )
-        else:
-            px_per_mm = self._px_per_mm(centres)
-            x, stages, its, evals = x0, [], 0, 0
-            for h in opt.steps:
-                blur = opt.pyramid_scale * h * px_per_mm
-                current[0] = self.similarity(prepared, tf0, blur_px=blur)
-                res = fd_bfgs(
-                    objective, x, steps=(h,), block_fun=block_objective, block_size=6,
-                    max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
-                    max_step=opt.max_step,
-                )
-                x, its, evals = res.x, its + res.iterations, evals + res.evaluations
-                stages += [{**st, "blur_px": blur} for st in res.stages]
-            current[0] = sim
-            res.x, res.iterations, res.evaluations, res.stages = x, its, evals, stages
-            res.fun = objective(x)
+            x, its, evals = res.x, its + res.iterations, evals + res.evaluations
+            stages += [{**st, "blur_px": blur, "penalty": penalised[0]} for st in res.stages]
+        current[0] = sim
+        penalised[0] = use_pen
+        res.x, res.iterations, res.evaluations, res.stages = x, its, evals, stages
+        res.fun = objective(x)
         tfs = poses_of(res.x)
         poses = {n: tfs[i] for i, n in enumerate(names)}
         cam_scores = {n: sim.camera_scores(i, tfs[i]) for i, n in enumerate(names)}
         scores = {n: float(sum(cam_scores[n].values())) for n in names}
         penetration = {}
         for a, b in pairs:
-            penetration[f"{names[a]}|{names[b]}"] = depth(tfs, a, b)
+            penetration[f"{names[a]}|{names[b]}"] = penetration_depth(
+                bones[a], tfs[a], bones[b], tfs[b]
+            )
         return FrameResult(
             frame=int(frame), poses=poses, scores=scores, objective=-res.fun,
             penetration=penetration, iterations=res.iterations,
