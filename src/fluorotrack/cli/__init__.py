@@ -17,7 +17,8 @@ from fluorotrack.errors import FluorotrackError
 
 #: Modules (in ``fluorotrack.cli``) of the commands shown by ``--help``, in tour order.
 COMMANDS: tuple[str, ...] = (
-    "info", "convert", "mesh", "simulate", "register", "track", "evaluate", "report", "demo",
+    "info", "convert", "mesh", "simulate", "calibrate", "register", "track", "evaluate", "report",
+    "demo",
 )
 
 
