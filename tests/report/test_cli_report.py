@@ -9,7 +9,8 @@ from fluorotrack.cli import main
 def test_report_command_writes_everything(synthetic_trial, tmp_path, capsys):
     out = tmp_path / "report"
     rc = main(["report", str(synthetic_trial), str(synthetic_trial / "result"), "-o", str(out),
-               "--joint", "AB=A:B", "--zero-frame", "0", "--gif", "--json"])
+               "--joint", "AB=A:B", "--zero-frame", "0", "--gif", "--paper-table", "1",
+               "--json"])
     assert rc == 0
     written = json.loads(capsys.readouterr().out)
     index = (out / "index.html").read_text()
@@ -21,6 +22,7 @@ def test_report_command_writes_everything(synthetic_trial, tmp_path, capsys):
     assert len(written["overlays"]) == 5
     assert written["evaluation"]["bones"]["A"]["dx_mean_mm"] == pytest.approx(1.0, abs=1e-6)
     assert "<table>" in index and "src=\"overlays/overlay_0000.png\"" in index
+    assert "Comparison with Ito et al. (2015), Table 1" in index
     from fluorotrack.io.c3d import read_c3d
     from fluorotrack.io.opensim import read_mot
 

@@ -68,6 +68,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--unarticulated", nargs="+", default=[], metavar="BONE",
         help="bones imaged alone, for the error table",
     )  # fmt: skip
+    parser.add_argument(
+        "--paper-table", type=int, choices=(1, 2), default=None,
+        help="show the paper's Table 1 (static) or 2 (dynamic) next to the error table",
+    )  # fmt: skip
 
 
 def _joints_from_args(
@@ -90,7 +94,6 @@ def _joints_from_args(
 def build_report(trial: Any, result: Any, args: argparse.Namespace) -> dict[str, Any]:
     """Write the whole report into ``args.output``; return what was written."""
     from fluorotrack.cli.evaluate import evaluate
-    from fluorotrack.evaluation.tables import errors_markdown
     from fluorotrack.report.exports import export_all
     from fluorotrack.report.html import (
         Page,
@@ -118,13 +121,15 @@ def build_report(trial: Any, result: Any, args: argparse.Namespace) -> dict[str,
     if args.truth is not None and not has_truth:
         raise InputError(f"{args.truth}: no such truth file")
     summary = table = None
+    accuracy_md = ""
     if has_truth:
         eval_args = argparse.Namespace(
             truth=Path(truth_path), markers=False, unarticulated=args.unarticulated,
-            paper_table=None,
+            paper_table=args.paper_table,
         )  # fmt: skip
         evaluation = evaluate(trial, result, eval_args, out)
         summary, table, truth_poses = evaluation.summary, evaluation.table, evaluation.truth
+        accuracy_md = evaluation.markdown
     else:
         truth_poses = {}
 
@@ -186,11 +191,10 @@ def build_report(trial: Any, result: Any, args: argparse.Namespace) -> dict[str,
         ],
     )  # fmt: skip
     if summary is not None:
-        md = errors_markdown(summary, title=f"Registration errors against {Path(truth_path).name}")
         links = links_html(out, [(out / "evaluation.csv", "table per bone, CSV"),
                                  (out / "evaluation_frames.csv", "errors per frame, CSV"),
                                  (out / "evaluation.json", "summary, JSON")])  # fmt: skip
-        page.sections.append(Section("Accuracy", markdown_to_html(md) + links
+        page.sections.append(Section("Accuracy", markdown_to_html(accuracy_md) + links
                                      + figures_html(out, error_figs)))  # fmt: skip
     if joint_figs:
         page.sections.append(Section("Joint kinematics", figures_html(out, joint_figs)))
