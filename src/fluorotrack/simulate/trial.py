@@ -575,6 +575,9 @@ def _simulate_frames(
             _write_frame_spec(out / "markers" / f"{n}.csv", markers[n],
                               [f"{n}_{i + 1}" for i in range(len(markers[n]))])
 
+    for cam in rays:  # a re-run into the same folder must not leave frames of a longer trial
+        for old in (out / "images" / cam).glob("[0-9][0-9][0-9][0-9].tif"):
+            old.unlink()
     t_render = []
     first_frames: dict[str, np.ndarray] = {}
     pitch = options.geometry.pitch_mm
