@@ -51,6 +51,12 @@ def test_existing_run_needs_resume_or_overwrite(tmp_path):
     with TrackOutput(tmp_path, SETTINGS, overwrite=True) as out:
         assert out.state.records == []
     assert read_poses_csv(tmp_path / "poses.csv") == []
+    (tmp_path / "track.json").unlink()  # not a tracking run any more: never deleted silently
+    with pytest.raises(InputError, match="track.json: missing"):
+        TrackOutput(tmp_path, SETTINGS, resume=True)
+    assert (tmp_path / "poses.csv").exists()
+    with TrackOutput(tmp_path / "new", SETTINGS, resume=True) as out:  # nothing to resume
+        assert out.state.records == []
 
 
 @pytest.mark.parametrize("cut", ["rows_only", "half_row", "half_line"])

@@ -130,8 +130,9 @@ class TrackOutput:
         The run's settings (JSON-serialisable), stored in ``track.json``.
     resume : bool
         Continue a run in ``folder``: its settings must equal ``settings``; incomplete
-        frames are cut away. Without it, a folder that already holds a run is an error
-        unless ``overwrite``.
+        frames are cut away. A folder with no run starts one; a folder with a poses.csv or
+        frames.jsonl but no ``track.json`` is an error. Without ``resume``, a folder that
+        already holds a run is an error unless ``overwrite``.
     overwrite : bool
         Start afresh even if ``folder`` holds a run.
 
@@ -162,7 +163,12 @@ class TrackOutput:
             self._check_settings(settings)
             self.state = self._cut_to_complete()
         else:
-            if existing and not (resume or overwrite):
+            if existing and resume and not overwrite:
+                raise InputError(
+                    f"{self.settings_path}: missing, so {existing[0].name} there is not a "
+                    "tracking run that can be resumed; use --overwrite or another output folder"
+                )
+            if existing and not overwrite:
                 raise InputError(
                     f"{existing[0]}: already holds a tracking run; use --resume to continue "
                     "it, --overwrite to replace it, or another output folder"
