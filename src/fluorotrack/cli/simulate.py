@@ -40,6 +40,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="tissue within a radius of the bones (limb, default) or whole CT")
     parser.add_argument("--tilt", type=float, default=0.0, metavar="DEG",
                         help="detector tilt (trapezoidal distortion), degrees")
+    parser.add_argument("--separation", type=float, default=90.0, metavar="DEG",
+                        help="azimuth between the two beams (default 90: quasi-orthogonal)")
+    parser.add_argument("--sid", type=float, default=1300.0, metavar="MM",
+                        help="source-to-image distance (default 1300)")
+    parser.add_argument("--sod", type=float, default=1000.0, metavar="MM",
+                        help="source-to-isocentre distance (default 1000)")
     parser.add_argument("--markers", action="store_true",
                         help="fix 4 steel beads (1.5 mm) on every moving bone")
     parser.add_argument("--photons", type=float, default=None,
@@ -58,7 +64,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frames is not None and args.frames < 1:
         raise InputError(f"--frames: need at least 1, got {args.frames}")
+    if not 20.0 <= args.separation <= 160.0:
+        raise InputError(f"--separation: expected 20-160 deg, got {args.separation}")
     overrides: dict = {"binning": args.binning, "seed": args.seed, "tilt_deg": args.tilt,
+                       "separation_deg": args.separation, "sid_mm": args.sid, "sod_mm": args.sod,
                        "initial_error": args.initial_error, "markers": args.markers,
                        "calibration": not args.no_calibration}
     if args.frames is not None:
