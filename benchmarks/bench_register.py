@@ -43,6 +43,8 @@ CONFIGS: dict[str, dict] = {
     "paper": {"similarity": "paper"},
     "paper-no-penalty": {"similarity": "paper", "use_penalty": False},
     "paper-penalty-last": {"similarity": "paper", "penalty_stages": "last"},
+    "paper-penalty-last-tol": {"similarity": "paper", "penalty_stages": "last",
+                               "penalty_tolerance_mm": 0.3},
     "gradient-penalty-last": {"similarity": "gradient", "gaussian_sigma": 1.5,
                               "penalty_stages": "last"},
     "gradient-no-penalty": {"similarity": "gradient", "gaussian_sigma": 1.5,
@@ -51,7 +53,7 @@ CONFIGS: dict[str, dict] = {
 #: Settings also run on single-L1 (one bone: no penalty involved).
 SINGLE = ("paper", "gradient-no-penalty")
 #: Settings also run on images rendered from the meshes themselves.
-IDEAL = ("paper", "paper-no-penalty", "paper-penalty-last")
+IDEAL = ("paper", "paper-no-penalty", "paper-penalty-last", "paper-penalty-last-tol")
 
 
 def _trial(preset: str, binning: int, frames: int | None, given: str | None) -> Path:
