@@ -283,11 +283,11 @@ class CalibrationResult:
 
 
 def load_image(path: Path) -> np.ndarray:
-    """Read one calibration image (the first frame of the file), as float64."""
+    """Read one calibration image (a file holding one frame), in its native dtype."""
     frames = open_frames(path)
     if frames.n_frames != 1:
         raise InputError(f"{path}: expected one image per placement, found {frames.n_frames}")
-    return np.asarray(frames.read(0), dtype=np.float64)
+    return np.asarray(frames.read(0))
 
 
 def _predicted_radius_range(
