@@ -17,9 +17,10 @@ For each frame ``k`` of the run, in tracking order (forwards, or backwards with
      bridged; the fall-back of ``template``.
    - ``previous``: the last good pose, when only one good frame is known.
 
-   When templates give a pose, it is kept only if its score ``S_i`` (Eq. 1, computed on
-   this frame's edge images) is at least that of the fall-back guess (``velocity`` or
-   ``previous``); otherwise the fall-back is used and the record says so.
+   When templates give a pose, it is kept only if the motion it implies stays within the
+   status rules' physical limits and its score ``S_i`` (Eq. 1, computed on this frame's
+   edge images) is at least that of the fall-back guess (``velocity`` or ``previous``);
+   otherwise the fall-back is used and the record says so.
 
 2. **Registration** of all bones together from the predictions
    (:class:`fluorotrack.registration.solve.FrameRegistrar`).
@@ -61,7 +62,7 @@ from fluorotrack.tracking.predict import (
     constant_velocity,
     predict_by_templates,
 )
-from fluorotrack.tracking.status import FAILED, STATUSES, StatusRules, classify
+from fluorotrack.tracking.status import FAILED, STATUSES, StatusRules, classify, pose_jump
 
 #: Predictor choices of a run (``[tracking] predictor`` or ``--predictor``).
 PREDICTORS = ("template", "velocity", "previous")
@@ -441,6 +442,12 @@ class Tracker:
             info["reason"] = pred.reason
             return guess, fallback, info, None
         info["rms_mm"] = pred.rms_mm
+        gap = abs(k - f_last)
+        dist, angle = pose_jump(tf_last, pred.tf_world_bone, centre)
+        rules = self.options.status
+        if dist > rules.max_translation_mm * gap or angle > rules.max_rotation_deg * gap:
+            info["reason"] = f"template motion {dist:.1f} mm / {angle:.1f} deg is implausible"
+            return guess, fallback, info, None
         return pred.tf_world_bone, "template", info, (guess, fallback)
 
     def _choose(self, prepared: Any, predicted: dict[str, np.ndarray],

@@ -114,7 +114,7 @@ class TemplateOptions:
         over landmark triples); the others are outliers, and the motion is refitted to the
         agreeing ones.
     min_landmarks : int
-        Fewest matched, consistent landmarks accepted (at least 3, not collinear).
+        Fewest landmarks that must agree on the motion (at least 3, not collinear).
     min_contrast : float
         A template whose grey-level standard deviation is below this fraction of its
         image's is flat and not used.
@@ -126,7 +126,7 @@ class TemplateOptions:
     n_peaks: int = 5
     max_reprojection_px: float = 3.0
     max_residual_mm: float = 2.0
-    min_landmarks: int = 3
+    min_landmarks: int = 4
     min_contrast: float = 0.02
 
     def __post_init__(self) -> None:
