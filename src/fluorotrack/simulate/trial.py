@@ -144,6 +144,17 @@ def _rays_record(rays: RayGeometry) -> list:
             rays.width, rays.height]
 
 
+#: Most files kept in each cache folder (older ones are removed when a new one is written).
+CACHE_KEEP = 12
+
+
+def _prune(folder: Path, keep: int = CACHE_KEEP) -> None:
+    files = sorted((p for p in folder.glob("*.npz") if not p.name.startswith(".")),
+                   key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in files[keep:]:
+        old.unlink(missing_ok=True)
+
+
 def cached_scene(ct_path: Path, mask_path: Path, key: str, **kwargs: object) -> Scene:
     """Return :func:`build_scene` of the CT, from ``<cache>/simulate/scenes/<key>.npz`` if there."""
     folder = cache_dir() / "simulate" / "scenes"
@@ -167,8 +178,9 @@ def cached_scene(ct_path: Path, mask_path: Path, key: str, **kwargs: object) -> 
     meta = {"bones": list(scene.bones), "settings": scene.settings,
             "fill_hu": {n: b.fill_hu for n, b in scene.bones.items()}}
     tmp = folder / f".{key}.{os.getpid()}.tmp.npz"
-    np.savez(tmp, meta=np.array(json.dumps(meta)), **arrays)
+    np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **arrays)
     tmp.replace(path)
+    _prune(folder)
     return scene
 
 
@@ -192,9 +204,10 @@ def attach_cached_sdf(bone: BoneModel, mesh_path: Path) -> None:
     field_ = sdf_module.bone_sdf(bone)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, values=field_.values, origin=field_.origin, spacing=field_.spacing,
-             margin=field_.margin)
+    np.savez_compressed(tmp, values=field_.values, origin=field_.origin,
+                        spacing=field_.spacing, margin=field_.margin)
     tmp.replace(path)
+    _prune(path.parent)
 
 
 def load_scene(
@@ -273,9 +286,11 @@ def background_line_integrals(
                          tf_world_volume=scene.tf_world_ct)
         seconds[name] = time.perf_counter() - t0
         tmp = folder / f".{name}-{key}.{os.getpid()}.tmp.npz"
-        np.savez_compressed(tmp, line_integrals=img.astype(np.float32))
+        img32 = img.astype(np.float32)
+        np.savez_compressed(tmp, line_integrals=img32)
         tmp.replace(path)
-        out[name] = img
+        _prune(folder, keep=4 * CACHE_KEEP)
+        out[name] = img32.astype(np.float64)  # as a later cached run reads it
     return out, seconds, all_cached
 
 
