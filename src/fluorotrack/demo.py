@@ -280,6 +280,8 @@ def run_command(argv: list[str]) -> dict[str, Any]:
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = cli.main([*argv, "--json"])
+    if rc == 130:  # the command caught Ctrl-C: stop the whole demo, not just this step
+        raise KeyboardInterrupt
     if rc != 0:
         raise FluorotrackError(f"`fluorotrack {' '.join(argv)}` exited with status {rc}")
     lines = [ln for ln in buf.getvalue().splitlines() if ln.strip()]
