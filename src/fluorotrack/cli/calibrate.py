@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from fluorotrack.errors import InputError
@@ -33,8 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="units of the object files (default: the folder's, else mm)")
     parser.add_argument("--no-trapezoid", action="store_true",
                         help="do not estimate the trapezoid correction of tilted detectors")
-    parser.add_argument("--min-tilt", type=float, default=0.5, metavar="DEG",
-                        help="apply the trapezoid correction from this detector tilt (0.5)")
+    parser.add_argument("--min-tilt", type=float, metavar="DEG",
+                        help="apply the trapezoid correction from this detector tilt "
+                             "(default 0.5 deg: smaller tilts are calibration noise)")
     parser.add_argument("--bead-radius-px", type=float, nargs=2, metavar=("MIN", "MAX"),
                         help="bead radius range in pixels (default: from bead_diameter_mm)")
     parser.add_argument("--holdout-folds", type=int, default=5, metavar="K",
@@ -64,10 +66,13 @@ def run(args: argparse.Namespace) -> int:
     options = CalibrationOptions(
         bead_radius_px=tuple(args.bead_radius_px) if args.bead_radius_px else None,
         trapezoid=not args.no_trapezoid,
-        min_tilt_deg=args.min_tilt,
         holdout_folds=args.holdout_folds,
         seed=args.seed,
     )
+    if args.min_tilt is not None:
+        if args.min_tilt < 0:
+            raise InputError(f"--min-tilt: expected a tilt >= 0 degrees, got {args.min_tilt}")
+        options = dataclasses.replace(options, min_tilt_deg=args.min_tilt)
     info(f"calibrating {', '.join(layout.cameras)} from {len(layout.placements)} placements "
          f"of {layout.path}")
     result = calibrate(layout, options, progress=info)
