@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from fluorotrack.cli._common import console, emit_json, info
-    from fluorotrack.demo import BUDGET_S, TRIALS, run_demo, timing_rows
+    from fluorotrack.demo import BUDGET_S, TRIALS, run_demo, summary_lines, timing_rows
 
     settings = settings_from_args(args)
     info(f"[bold]fluorotrack demo[/] into {args.output.resolve()}")
@@ -84,6 +84,10 @@ def run(args: argparse.Namespace) -> int:
     for row in timing_rows(run_):
         grid.add_row(*row)
     console.print(grid)
+    lines = summary_lines(run_)
+    if lines:
+        console.rule("summary")
+        console.print(Markdown("\n".join(lines)))
     total = sum(o.seconds for o in run_.outcomes.values())
     cpu = sum(o.cpu_seconds for o in run_.outcomes.values())
     reused = sum(o.status == "reused" for o in run_.outcomes.values())
