@@ -24,15 +24,17 @@ is not in :data:`fluorotrack.cli.COMMANDS` is reported as not available in this 
 steps that need it are skipped and everything else still runs.
 
 Finished steps are recorded in ``DIR/steps.json``: per step, a key (SHA-256 of the step's
-settings, the keys of the steps it needs and the fluorotrack version), its outputs, its
-seconds and its summary. A step whose key matches and whose outputs exist is not run again
-(the demo says so); a changed setting re-runs that step and everything after it.
+settings, the keys of the steps it needs, the fluorotrack version and a hash of the package's
+sources), its outputs, its seconds and its summary. A step whose key matches and whose
+outputs exist is not run again (the demo says so); a changed setting or changed code re-runs
+that step and everything after it.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import functools
 import hashlib
 import io
 import json
@@ -249,10 +251,24 @@ def _jsonable(obj: Any) -> Any:
     return clean(json.loads(json.dumps(obj, default=default)))
 
 
+@functools.cache
+def code_hash() -> str:
+    """Return a SHA-256 (16 hex digits) of the fluorotrack package's Python sources.
+
+    Part of every step key: results computed by other code are not re-used.
+    """
+    root = Path(fluorotrack.__file__).resolve().parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def step_key(name: str, settings: dict[str, Any], upstream: list[str]) -> str:
-    """Return the key of a step: SHA-256 of its name, settings, needed keys and version."""
+    """Return the key of a step: SHA-256 of its name, settings, needed keys and the code."""
     doc = {"step": name, "settings": settings, "upstream": upstream,
-           "version": fluorotrack.__version__}
+           "version": fluorotrack.__version__, "code": code_hash()}
     return hashlib.sha256(json.dumps(_jsonable(doc), sort_keys=True).encode()).hexdigest()[:16]
 
 
