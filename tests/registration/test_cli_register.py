@@ -93,3 +93,16 @@ def test_register_initial_missing_frame(tiny_trial, tmp_path, capsys):
 def test_register_missing_trial(tmp_path, capsys):
     rc = main(["register", str(tmp_path / "nope"), "-o", str(tmp_path / "o")])
     assert rc == 2 and "nope" in capsys.readouterr().err
+
+
+def test_register_gradient_mode_without_penalty(tiny_trial, tmp_path, capsys):
+    root, truth, _ = tiny_trial
+    out = tmp_path / "out"
+    rc = main(["register", str(root), "-o", str(out), "--frames", "0:1",
+               "--similarity", "gradient", "--no-penalty", "--json"])
+    assert rc == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["options"]["similarity"] == "gradient"
+    assert summary["options"]["use_penalty"] is False
+    rows = read_poses_csv(out / "poses.csv")
+    assert np.linalg.norm(rows[0].tf_world_bone[:3, 3] - truth[0][:3, 3]) < 1.0

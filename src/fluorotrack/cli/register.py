@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "for every frame)",
     )  # fmt: skip
     parser.add_argument(
-        "--similarity", choices=("paper", "gaussian"), default=None,
+        "--similarity", choices=("paper", "gaussian", "gradient"), default=None,
         help="similarity mode (default: the trial's [registration] table, else paper)",
     )  # fmt: skip
     parser.add_argument(
