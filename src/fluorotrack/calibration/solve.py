@@ -552,7 +552,7 @@ def calibrate(
                 "in pixels (--bead-radius-px)"
             )
         P, obs, uv, n_rej, rounds = _fit_camera(layout, data, P0, options)
-        trap, P_use, tilt = None, P, 0.0
+        trap, P_use = None, P
         correction = trapezoid_correction(P, data.width, data.height)
         tilt = correction.tilt_deg
         if options.trapezoid and tilt >= options.min_tilt_deg:
