@@ -50,7 +50,7 @@ def test_paper_method_on_images_that_agree_with_the_mesh(single_l1, phantoms):
     """Same cameras, truth and initial errors, images ray-cast through the voxelised mesh.
 
     Separates the method's own error from the simulator's image model: here the paper's
-    method meets the paper's static figures (measured ~0.09 mm / 0.37 deg at 672 px).
+    method brings 1 mm / 1 deg down to ~0.09 mm / 0.37 deg (measured, 672 px).
     """
     bones = single_l1.load_bones()
     truth = poses_by_bone(read_poses_csv(single_l1.truth))
