@@ -45,6 +45,7 @@ CONFIGS: dict[str, dict] = {
     "paper-penalty-last": {"similarity": "paper", "penalty_stages": "last"},
     "paper-penalty-last-tol": {"similarity": "paper", "penalty_stages": "last",
                                "penalty_tolerance_mm": 0.3},
+    "gradient": {"similarity": "gradient", "gaussian_sigma": 1.5},
     "gradient-penalty-last": {"similarity": "gradient", "gaussian_sigma": 1.5,
                               "penalty_stages": "last"},
     "gradient-no-penalty": {"similarity": "gradient", "gaussian_sigma": 1.5,
