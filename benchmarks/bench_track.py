@@ -114,6 +114,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--fast", default=None, help="existing spine4-fast trial folder")
     parser.add_argument("--skip-dynamic", action="store_true")
     parser.add_argument("--skip-fast", action="store_true")
+    parser.add_argument("--dynamic-predictors", default="template",
+                        help="comma-separated predictors for the dynamic trial")
     args = parser.parse_args(argv)
 
     from fluorotrack.data import cache_dir
@@ -122,27 +124,30 @@ def main(argv: list[str] | None = None) -> dict:
     results: dict = {}
     if args.smoke:
         folder = _trial("spine4-fast", 16, 2, args.seed, None)
-        results["smoke_template"] = _track(folder, work / "smoke-template", "template")
+        results["smoke_template"] = _track(folder, work / f"{folder.name}-template", "template")
         return results
     if not args.skip_dynamic:
         folder = _trial("spine4-dynamic", args.binning, None, args.seed, args.dynamic)
-        res = _track(folder, work / "dynamic-template", "template")
-        results["dynamic"] = res
-        _print_errors(f"spine4-dynamic, template prediction ({res['frames']} frames, "
-                      f"{res['bone_frames_failed']} bone-frames failed): mean |error|",
-                      res["errors"])
-        e = res["errors"]
-        t_axes = [e[f"{a}_mean_mm"] for a in ("dx", "dy", "dz")]
-        r_axes = [e[f"{a}_mean_deg"] for a in ("theta", "phi", "psi")]
-        res["max_axis_mean_mm"] = float(np.max(t_axes))
-        res["max_axis_mean_deg"] = float(np.max(r_axes))
-        res["meets_paper_dynamic"] = bool(
-            res["bone_frames_failed"] == 0 and np.max(t_axes) <= 0.36 and np.max(r_axes) <= 0.42
-        )
+        for predictor in args.dynamic_predictors.split(","):
+            res = _track(folder, work / f"{folder.name}-{predictor}", predictor)
+            key = "dynamic" if predictor == "template" else f"dynamic_{predictor}"
+            results[key] = res
+            _print_errors(f"spine4-dynamic, {predictor} prediction ({res['frames']} frames, "
+                          f"{res['bone_frames_failed']} bone-frames failed): mean |error|",
+                          res["errors"])
+            e = res["errors"]
+            t_axes = [e[f"{a}_mean_mm"] for a in ("dx", "dy", "dz")]
+            r_axes = [e[f"{a}_mean_deg"] for a in ("theta", "phi", "psi")]
+            res["max_axis_mean_mm"] = float(np.max(t_axes))
+            res["max_axis_mean_deg"] = float(np.max(r_axes))
+            res["meets_paper_dynamic"] = bool(
+                res["bone_frames_failed"] == 0 and np.max(t_axes) <= 0.36
+                and np.max(r_axes) <= 0.42
+            )
     if not args.skip_fast:
         folder = _trial("spine4-fast", args.binning, None, args.seed, args.fast)
         for predictor in ("template", "velocity", "previous"):
-            res = _track(folder, work / f"fast-{predictor}", predictor)
+            res = _track(folder, work / f"{folder.name}-{predictor}", predictor)
             results[f"fast_{predictor}"] = res
             _print_errors(f"spine4-fast, {predictor} prediction ({res['frames']} frames, "
                           f"{res['bone_frames_failed']} bone-frames failed, "
