@@ -12,6 +12,7 @@ import argparse
 import datetime as dt
 import importlib
 import json
+import os
 import platform
 import resource
 import shlex
@@ -23,8 +24,6 @@ HERE = Path(__file__).resolve().parent
 
 
 def _machine() -> dict:
-    import os
-
     return {
         "python": platform.python_version(),
         "platform": platform.platform(),
@@ -68,9 +67,12 @@ def main(argv: list[str] | None = None) -> int:
     results: dict = {
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "machine": _machine(),
+        "command": " ".join(["python -m benchmarks", *map(shlex.quote, argv or sys.argv[1:])]),
         "smoke": args.smoke,
+        "load_average_start": list(os.getloadavg()),
         "benchmarks": {},
     }
+    t_all = time.perf_counter()
     for name in names:
         module = importlib.import_module(f"benchmarks.bench_{name}")
         print(f"== {name} ==", file=sys.stderr, flush=True)
@@ -81,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
         if extra.get(name):
             results["benchmarks"][name]["argv"] = " ".join(sub_argv)
     results["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    results["wall_s"] = time.perf_counter() - t_all
+    # other work on the machine slows every timing alike; said here, not corrected for
+    results["load_average_end"] = list(os.getloadavg())
     flat: dict = {}
     _flatten("", results["benchmarks"], flat)
     width = max((len(k) for k in flat), default=10)
