@@ -3,7 +3,9 @@
 Each ``bench_*.py`` module in this folder exposes ``main(argv) -> dict``; every timing it
 returns comes with a baseline measured in the same run (see each module). ``--smoke``
 passes ``--smoke`` to every benchmark: tiny sizes, used by the test suite to keep the
-benchmarks runnable; its figures mean nothing.
+benchmarks runnable; its figures mean nothing. A plain run uses :data:`DEFAULT_ARGS` (about
+10 minutes on 2 cores); ``--full`` runs each benchmark at its own sizes; ``--args NAME=ARGS``
+sets one benchmark's arguments. What each benchmark ran with is recorded (``argv``).
 """
 
 from __future__ import annotations
@@ -21,6 +23,14 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+
+#: Sizes of a default (not ``--full``) run, chosen so that the whole suite takes about
+#: 10 minutes on 2 cores: registration timed on 2 frames per trial at 1344 x 1104 px,
+#: tracking on the dynamic trial at 672 x 552 px (the demo's size). ``--args`` replaces them.
+DEFAULT_ARGS: dict[str, list[str]] = {
+    "register": ["--frames", "2"],
+    "track": ["--binning", "4", "--skip-fast"],
+}
 
 
 def _machine() -> dict:
@@ -47,16 +57,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--smoke", action="store_true", help="tiny sizes, for the test suite")
     parser.add_argument("-o", "--output", type=Path, default=None,
                         help="results file (default benchmarks/results.json; smoke: none)")
+    parser.add_argument("--full", action="store_true",
+                        help="each benchmark at its own full sizes (much longer than 10 "
+                        "minutes) instead of the runner's defaults")
     parser.add_argument("--args", action="append", default=[], metavar="NAME=ARGS",
                         help="extra arguments for one benchmark, e.g. 'track=--binning 4' "
                         "(repeatable; recorded in the results)")
     args = parser.parse_args(argv)
-    extra: dict[str, list[str]] = {}
+    extra: dict[str, list[str]] = {} if (args.smoke or args.full) else {
+        k: list(v) for k, v in DEFAULT_ARGS.items() if (HERE / f"bench_{k}.py").is_file()}
+    given: set[str] = set()
     for item in args.args:
         name, sep, rest = item.partition("=")
         if not sep or not name:
             parser.error(f"--args: expected NAME=ARGS, got {item!r}")
-        extra.setdefault(name, []).extend(shlex.split(rest))
+        if name not in given:
+            extra[name] = []
+            given.add(name)
+        extra[name].extend(shlex.split(rest))
     available = sorted(p.stem[len("bench_"):] for p in HERE.glob("bench_*.py"))
     names = args.names or available
     unknown = [n for n in [*names, *extra] if n not in available]
