@@ -89,3 +89,23 @@ def test_projected_roi(cameras, lump):
     assert projected_roi(lump, far, cameras["cam1"].P, 320, 320) is None
     assert Roi(0, 0, 10, 10).overlaps(Roi(9, 9, 5, 5))
     assert not Roi(0, 0, 10, 10).overlaps(Roi(10, 0, 5, 5))
+
+
+def test_offset_bone_shrinks_the_silhouette(phantoms):
+    from fluorotrack.registration.contours import offset_bone
+
+    r, dist, sdd = 20.0, 1000.0, 1500.0
+    m = trimesh.creation.icosphere(subdivisions=5, radius=r)
+    bone = BoneModel("s", m.vertices, m.faces, np.eye(4))
+    assert offset_bone(bone, 0.0) is bone
+    inner = offset_bone(bone, -0.5)
+    assert inner.name == "s"
+    np.testing.assert_allclose(np.linalg.norm(inner.vertices, axis=1), r - 0.5, atol=1e-3)
+    np.testing.assert_array_equal(inner.tf_model_anat, bone.tf_model_anat)
+    cam = phantoms.look_at_camera("c", (0, -dist, 0), (0, 0, 0), (0, 0, 1), sdd=sdd, pixel=0.5,
+                                  size=(400, 400))
+    pts = occluding_contour_segments(inner, np.eye(4), cam).reshape(-1, 2)
+    radius_px = np.linalg.norm(pts - [199.5, 199.5], axis=1)
+    rr = r - 0.5
+    expected = (sdd / 0.5) * rr / np.sqrt(dist**2 - rr**2)
+    assert np.abs(radius_px - expected).max() < 0.3

@@ -147,3 +147,19 @@ def test_staged_penalty_and_pyramid_are_recorded(phantoms, fine_cameras):
     for n in bones:
         t, r = pose_errors(res.poses[n], truth[n], bones[n].centroid)
         assert t < 0.5 and r < 2.0, (n, t, r)
+
+
+def test_contour_offset_draws_the_shrunken_mesh(fine_cameras, lump):
+    from fluorotrack.registration.contours import offset_bone
+
+    images = {c: np.full((cam.height, cam.width), 1000, np.uint16)
+              for c, cam in fine_cameras.items()}
+    plain = FrameRegistrar(fine_cameras, {"lump": lump})
+    shifted = FrameRegistrar(fine_cameras, {"lump": lump},
+                             options=RegistrationOptions(contour_offset_mm=-0.4))
+    prepared = plain.prepare(images)
+    sim = shifted.similarity(prepared, [np.eye(4)])
+    np.testing.assert_allclose(sim.bones[0].vertices, offset_bone(lump, -0.4).vertices)
+    assert plain.similarity(prepared, [np.eye(4)]).bones[0] is lump
+    # the penalty and the reported poses keep the mesh itself
+    assert shifted.bones["lump"] is lump

@@ -128,6 +128,41 @@ def contour_edges(bone: BoneModel, source_model: np.ndarray) -> np.ndarray:
     return tab.edges[front[tab.face0] != front[tab.face1]]
 
 
+def offset_bone(bone: BoneModel, offset_mm: float) -> BoneModel:
+    """Return a copy of a bone with its vertices moved along their normals (contours only).
+
+    The vertex normals are the area-weighted means of the adjacent outward face normals;
+    ``offset_mm < 0`` moves the surface inward. Used to draw the virtual contour where
+    the image edge of a projected bone lies: inside the silhouette (see
+    ``docs/registration.md``, "Edge offset"). The anatomical frame is kept.
+
+    Parameters
+    ----------
+    bone : BoneModel
+        The bone.
+    offset_mm : float
+        Signed distance to move every vertex along its normal, mm.
+
+    Returns
+    -------
+    BoneModel
+        ``bone`` itself when ``offset_mm == 0``, else a new model (name unchanged).
+    """
+    if offset_mm == 0:
+        return bone
+    tri = bone.vertices[bone.faces]
+    area_normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals = np.zeros_like(bone.vertices)
+    for k in range(3):
+        np.add.at(normals, bone.faces[:, k], area_normals)
+    norm = np.linalg.norm(normals, axis=1, keepdims=True)
+    normals /= np.where(norm > 0, norm, 1.0)
+    return BoneModel(
+        name=bone.name, vertices=bone.vertices + float(offset_mm) * normals,
+        faces=bone.faces, tf_model_anat=bone.tf_model_anat,
+    )
+
+
 def project(P: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Project world points with a 3x4 matrix; ``(N, 3) -> (N, 2)`` pixels (u, v)."""
     uvw = points @ P[:, :3].T + P[:, 3]

@@ -54,6 +54,7 @@ from fluorotrack.imaging.edges import (
 )
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.models.sdf import penetration_depth
+from fluorotrack.registration.contours import offset_bone
 from fluorotrack.registration.optimizer import fd_bfgs
 from fluorotrack.registration.penalty import PenetrationPenalty
 from fluorotrack.registration.similarity import EdgeSimilarity
@@ -130,6 +131,13 @@ class RegistrationOptions:
         one. Off in the paper's method.
     pyramid_scale : float
         Blur per mm of step, in units of the projected millimetre.
+    contour_offset_mm : float
+        The virtual contour is drawn from the mesh moved along its vertex normals by this
+        distance (mm, negative = inward; 0 = the paper): the intensity edge of a projected
+        bone whose surface is blurred (CT resolution, detector blur, a dense cortex just
+        inside the surface) lies inside its geometric silhouette, so the exact contour
+        correlates best with a slightly enlarged or tilted pose. Only the contours move;
+        the penalty uses the meshes as they are.
     """
 
     mu: float = 1000.0
@@ -157,6 +165,7 @@ class RegistrationOptions:
     antialias: bool = True
     pyramid: bool = False
     pyramid_scale: float = 0.5
+    contour_offset_mm: float = 0.0
 
     def __post_init__(self) -> None:
         self.steps = tuple(float(s) for s in self.steps)
@@ -359,6 +368,9 @@ class FrameRegistrar:
         if self.options.use_penalty and len(self.bones) > 1:
             self.penalty.prepare(list(self.bones.values()))
         self._cache: dict[int, PreparedFrame] = {}
+        self._contour_bones = [
+            offset_bone(b, self.options.contour_offset_mm) for b in self.bones.values()
+        ]
         self._radius = {}
         for name, bone in self.bones.items():
             d = bone.vertices - bone.centroid
@@ -457,7 +469,7 @@ class FrameRegistrar:
             raise InputError("prepared frame: no gradient images (prepared in another mode)")
         return EdgeSimilarity(
             prepared.gradients if gradient else prepared.edges,
-            self.cameras, list(self.bones.values()), initial,
+            self.cameras, self._contour_bones, initial,
             min_contour_px=self._min_contour(), dilations=opt.dilations,
             roi_margin_px=opt.roi_margin_px, roi_margin_frac=opt.roi_margin_frac,
             edge_sigma=blur_px if blur_px > 0 else (
