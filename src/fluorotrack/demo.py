@@ -91,7 +91,7 @@ class DemoSettings:
 
     binning: int = 4
     static_frames: int = 5
-    dynamic_frames: int = 30
+    dynamic_frames: int = 36
     single_frames: int = 5
     seed: int = 0
     overlay_every: int = 3
@@ -802,6 +802,8 @@ def timing_rows(run: DemoRun) -> list[tuple[str, str, str, str, str]]:
                 note += f", {o.data['evaluations_per_s']:.0f} evaluations/s"
         elif name.startswith("simulate-") and "seconds_per_frame" in o.data:
             note = f"{o.data['seconds_per_frame']:.2f} s per frame pair"
+        elif name == "fetch" and o.data.get("ct"):
+            note = f"cached in {Path(o.data['ct']).parent}"
         elif name == "calibrate" and o.data.get("bead_error_mean_mm") is not None:
             note = (f"bead error {o.data['bead_error_mean_mm']:.3f} +- "
                     f"{o.data.get('bead_error_sd_mm') or 0.0:.3f} mm")
