@@ -1,3 +1,5 @@
+import locale
+
 import numpy as np
 import pytest
 import SimpleITK as sitk
@@ -82,6 +84,15 @@ def test_sitk_round_trip():
 
 
 def test_dicom_series(tmp_path):
+    # GDCM's DICOM writer resets the process locale to "C"; put it back so later tests keep UTF-8.
+    saved_locale = locale.setlocale(locale.LC_ALL)
+    try:
+        _check_dicom_series(tmp_path)
+    finally:
+        locale.setlocale(locale.LC_ALL, saved_locale)
+
+
+def _check_dicom_series(tmp_path):
     direction = OBLIQUE
     image, data_ijk = _image(direction, shape=(8, 7, 5))
     writer = sitk.ImageFileWriter()
