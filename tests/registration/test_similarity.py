@@ -59,3 +59,51 @@ def test_score_peaks_at_the_true_pose(cameras, lump, phantoms):
             tf = np.eye(4)
             tf[axis, 3] = d
             assert sim.score(0, tf) < best
+
+
+def test_path_length_image_of_a_sphere(phantoms):
+    import trimesh
+
+    from fluorotrack.models.bone import BoneModel
+    from fluorotrack.registration.similarity import PathLengthSimilarity
+
+    r = 20.0
+    m = trimesh.creation.icosphere(subdivisions=4, radius=r)
+    bone = BoneModel("s", m.vertices, m.faces, np.eye(4))
+    cam = phantoms.look_at_camera("c", (0, -1000, 0), (0, 0, 0), (0, 0, 1), sdd=1500.0,
+                                  pixel=0.5, size=(400, 400))
+    blank = {"c": np.zeros((400, 400), np.float32)}
+    sim = PathLengthSimilarity(blank, {"c": cam}, [bone], [np.eye(4)], sigma=0.0)
+    t = sim.path_length(0, np.eye(4), "c")
+    roi = sim.rois(0)["c"]
+    centre = (199 - roi.y0, 199 - roi.x0)
+    # the central ray crosses a diameter (less the faceting of the icosphere)
+    assert t[centre] == pytest.approx(2 * r, abs=0.1)
+    assert t.min() >= -1e-6  # no face is counted twice (front minus back stays >= 0)
+    # a ray at distance d (mm, at the sphere) from the centre crosses 2 sqrt(r^2 - d^2)
+    px_per_mm = 1500.0 / 0.5 / 1000.0
+    d = 10.0
+    j = int(round(centre[1] + d * px_per_mm))
+    dd = (j - centre[1]) / px_per_mm
+    assert t[centre[0], j] == pytest.approx(2 * np.sqrt(r**2 - dd**2), abs=0.3)
+    outside = int(round(centre[1] + 1.1 * r * px_per_mm))
+    assert t[centre[0], outside] == 0.0
+
+
+def test_path_length_similarity_peaks_at_the_true_pose(phantoms, cameras, lump):
+    from fluorotrack.imaging.edges import to_8bit_float
+    from fluorotrack.registration.similarity import PathLengthSimilarity
+
+    imgs = phantoms.render_images(cameras, {"lump": lump}, {"lump": np.eye(4)})
+    att = {c: -to_8bit_float(im) for c, im in imgs.items()}
+    for measure in ("gradient", "intensity"):
+        sim = PathLengthSimilarity(att, cameras, [lump], [np.eye(4)], measure=measure)
+        best = sim.score(0, np.eye(4))
+        assert 1.5 < best <= 2.0 + 1e-9
+        for axis in range(3):
+            for d in (-1.0, 1.0):
+                tf = np.eye(4)
+                tf[axis, 3] = d
+                assert sim.score(0, tf) < best
+    with pytest.raises(ValueError, match="measure"):
+        PathLengthSimilarity(att, cameras, [lump], [np.eye(4)], measure="other")

@@ -163,3 +163,28 @@ def test_contour_offset_draws_the_shrunken_mesh(fine_cameras, lump):
     assert plain.similarity(prepared, [np.eye(4)]).bones[0] is lump
     # the penalty and the reported poses keep the mesh itself
     assert shifted.bones["lump"] is lump
+
+
+def test_pathlength_mode_recovers_a_perturbed_pose(phantoms, fine_cameras, lump,
+                                                   one_bone_images):
+    # the mode assumes log-converted frames (linear in the line integral, bone dark)
+    log_images = {
+        c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
+                   ).astype(np.uint16)
+        for c, im in one_bone_images.items()
+    }
+    rng = np.random.default_rng(5)
+    opts = RegistrationOptions(similarity="pathlength")
+    registrar = FrameRegistrar(fine_cameras, {"lump": lump}, options=opts)
+    prepared = registrar.prepare(log_images, frame=0)
+    assert prepared.attenuation is not None and set(prepared.attenuation) == set(fine_cameras)
+    init = {"lump": phantoms.perturb(np.eye(4), lump.centroid, rng, mm=2.0, deg=2.0)}
+    res = registrar.register(prepared, init, frame=0)
+    t, r = pose_errors(res.poses["lump"], np.eye(4), lump.centroid)
+    assert t < 0.05 and r < 0.15, (t, r)
+    assert res.objective > res.initial_objective
+    with pytest.raises(InputError, match="pathlength_measure"):
+        RegistrationOptions(pathlength_measure="bad")
+    paper = FrameRegistrar(fine_cameras, {"lump": lump})
+    with pytest.raises(InputError, match="attenuation"):
+        registrar.similarity(paper.prepare(one_bone_images), [np.eye(4)])

@@ -53,3 +53,56 @@ def chain_lengths(edges: np.ndarray, n_nodes: int, lengths: np.ndarray) -> np.nd
     for e in range(edges.shape[0]):
         out[e] = total[roots[e]]
     return out
+
+
+@numba.njit(cache=True)
+def path_length_image(
+    tri_uv: np.ndarray, tri_depth: np.ndarray, x0: int, y0: int, out: np.ndarray
+) -> None:
+    """Accumulate the path length of pixel rays through a closed mesh into ``out``.
+
+    Every projected triangle adds ``+depth`` at the pixel centres it covers when it is
+    seen clockwise (in (u, v) with v down) and ``-depth`` when counter-clockwise; for a
+    closed, consistently oriented mesh the sum is the total length of the ray inside
+    the mesh. The depth is interpolated linearly in the image (the perspective error is
+    negligible for triangles a few mm wide seen from a metre).
+
+    Parameters
+    ----------
+    tri_uv : (M, 3, 2) array of float64
+        Projected triangle corners, full-image pixels.
+    tri_depth : (M, 3) array of float64
+        Distance of each corner from the source, minus a common reference, mm.
+    x0, y0 : int
+        Full-image pixel of ``out[0, 0]``.
+    out : (H, W) array of float64
+        Accumulator, modified in place.
+    """
+    height, width = out.shape
+    for m in range(tri_uv.shape[0]):
+        ax = tri_uv[m, 0, 0] - x0
+        ay = tri_uv[m, 0, 1] - y0
+        bx = tri_uv[m, 1, 0] - x0
+        by = tri_uv[m, 1, 1] - y0
+        cx = tri_uv[m, 2, 0] - x0
+        cy = tri_uv[m, 2, 1] - y0
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0.0:
+            continue
+        sign = 1.0 if area > 0 else -1.0
+        inv = 1.0 / area
+        i0 = max(int(np.ceil(min(ax, bx, cx))), 0)
+        i1 = min(int(np.floor(max(ax, bx, cx))), width - 1)
+        j0 = max(int(np.ceil(min(ay, by, cy))), 0)
+        j1 = min(int(np.floor(max(ay, by, cy))), height - 1)
+        da = tri_depth[m, 0]
+        db = tri_depth[m, 1]
+        dc = tri_depth[m, 2]
+        for j in range(j0, j1 + 1):
+            for i in range(i0, i1 + 1):
+                wa = ((bx - i) * (cy - j) - (by - j) * (cx - i)) * inv
+                wb = ((cx - i) * (ay - j) - (cy - j) * (ax - i)) * inv
+                wc = 1.0 - wa - wb
+                if wa < 0.0 or wb < 0.0 or wc < 0.0:
+                    continue
+                out[j, i] += sign * (wa * da + wb * db + wc * dc)

@@ -40,9 +40,11 @@ import numpy as np
 
 from fluorotrack.geometry.camera import Camera
 from fluorotrack.models.bone import BoneModel
+from fluorotrack.registration import _kernels
 from fluorotrack.registration.contours import (
     Roi,
     contour_segments_px,
+    project,
     projected_roi,
     render_virtual_edges,
 )
@@ -172,4 +174,135 @@ class EdgeSimilarity:
 
     def score(self, bone_index: int, tf_world_bone: np.ndarray) -> float:
         """``S_i`` of Eq. (1) for bone ``bone_index`` at the given pose."""
+        return float(sum(self.camera_scores(bone_index, tf_world_bone).values()))
+
+
+def _sobel(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return (cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3),
+            cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3))
+
+
+def _centred(a: np.ndarray) -> tuple[np.ndarray, float]:
+    a = (a - np.float32(a.mean())).ravel()
+    return a, float(np.sqrt(np.dot(a, a)))
+
+
+@dataclass(eq=False)
+class _IntensityView:
+    roi: Roi
+    parts: list[tuple[np.ndarray, float]]  # zero-mean image terms and their norms
+
+
+class PathLengthSimilarity:
+    """Correlation of the frame with the bone's projected path length (ours, not the paper's).
+
+    For each camera the mesh is rasterised into a path-length image ``T`` (length of each
+    pixel ray inside the closed mesh, mm; :func:`~._kernels.path_length_image`) over the
+    bone's fixed ROI, blurred by a Gaussian of ``sigma`` px (the image's own blur). It is
+    compared with the attenuation image ``A`` (the negated windowed frame: bone is dark):
+
+    - ``measure="gradient"``: gradient correlation, the mean of the Pearson correlations of
+      the x and of the y Sobel derivatives of ``T`` and ``A`` over the ROI (insensitive
+      to the smooth soft-tissue background);
+    - ``measure="intensity"``: the Pearson correlation of ``T`` and ``A``.
+
+    Each camera term lies in [-1, 1]; ``S_i`` is their sum. Unlike the edge terms, the whole
+    projected body counts, not only where its contour falls on an edge pixel, so a
+    soft (blurred) silhouette does not pull the pose.
+
+    Parameters
+    ----------
+    images : mapping of str to (H, W) float32 array
+        Attenuation image ``A`` per camera (already windowed and blurred).
+    cameras : mapping of str to Camera
+        The cameras.
+    bones : sequence of BoneModel
+        Closed, outward-oriented meshes.
+    initial : sequence of (4, 4) arrays
+        Initial poses (fix the ROIs).
+    sigma : float, optional
+        Gaussian blur of ``T``, px.
+    measure : {"gradient", "intensity"}, optional
+        See above.
+    roi_margin_px, roi_margin_frac : float, optional
+        Enlargement of the ROI.
+    """
+
+    def __init__(
+        self,
+        images: Mapping[str, np.ndarray],
+        cameras: Mapping[str, Camera],
+        bones: Sequence[BoneModel],
+        initial: Sequence[np.ndarray],
+        *,
+        sigma: float = 1.0,
+        measure: str = "gradient",
+        roi_margin_px: float = 20.0,
+        roi_margin_frac: float = 0.1,
+    ) -> None:
+        if measure not in ("gradient", "intensity"):
+            raise ValueError(f"measure: {measure!r} is not 'gradient' or 'intensity'")
+        self.bones = list(bones)
+        self.camera_names = list(cameras)
+        self.sigma = float(sigma)
+        self.measure = measure
+        self._P = {c: np.asarray(cameras[c].P, dtype=np.float64) for c in self.camera_names}
+        self._source = {c: np.asarray(cameras[c].source_position) for c in self.camera_names}
+        self.views: list[dict[str, _IntensityView]] = []
+        for bone, tf in zip(self.bones, initial, strict=True):
+            per_cam: dict[str, _IntensityView] = {}
+            for c in self.camera_names:
+                cam = cameras[c]
+                roi = projected_roi(
+                    bone, np.asarray(tf, dtype=np.float64), self._P[c], cam.width, cam.height,
+                    margin_px=roi_margin_px, margin_frac=roi_margin_frac,
+                )
+                if roi is None:
+                    continue
+                a = np.ascontiguousarray(np.asarray(images[c])[roi.slices], dtype=np.float32)
+                per_cam[c] = _IntensityView(roi=roi, parts=[_centred(p) for p in self._parts(a)])
+            self.views.append(per_cam)
+
+    def _parts(self, image: np.ndarray) -> tuple[np.ndarray, ...]:
+        return _sobel(image) if self.measure == "gradient" else (image,)
+
+    def rois(self, bone_index: int) -> dict[str, Roi]:
+        """Return the fixed region of interest of a bone in each camera that sees it."""
+        return {c: v.roi for c, v in self.views[bone_index].items()}
+
+    def path_length(self, bone_index: int, tf_world_bone: np.ndarray, camera: str
+                    ) -> np.ndarray:
+        """Return the blurred path-length image ``T`` (mm) over the bone's ROI in a camera."""
+        bone = self.bones[bone_index]
+        roi = self.views[bone_index][camera].roi
+        tf = np.asarray(tf_world_bone, dtype=np.float64)
+        pts = bone.vertices @ tf[:3, :3].T + tf[:3, 3]
+        uv = project(self._P[camera], pts)
+        depth = np.linalg.norm(pts - self._source[camera], axis=1)
+        depth -= depth.mean()
+        out = np.zeros((roi.height, roi.width))
+        _kernels.path_length_image(
+            np.ascontiguousarray(uv[bone.faces]), np.ascontiguousarray(depth[bone.faces]),
+            roi.x0, roi.y0, out,
+        )
+        out = out.astype(np.float32)
+        if self.sigma > 0:
+            out = cv2.GaussianBlur(out, (0, 0), sigmaX=self.sigma, sigmaY=self.sigma)
+        return out
+
+    def camera_scores(self, bone_index: int, tf_world_bone: np.ndarray) -> dict[str, float]:
+        """Return the per-camera correlations (each in [-1, 1]; 0 for an empty image)."""
+        out: dict[str, float] = {}
+        for c, view in self.views[bone_index].items():
+            t = self.path_length(bone_index, tf_world_bone, c)
+            total = 0.0
+            for (a, na), part in zip(view.parts, self._parts(t), strict=True):
+                p, npart = _centred(part)
+                if na > 0 and npart > 0:
+                    total += float(np.dot(a, p)) / (na * npart)
+            out[c] = total / len(view.parts)
+        return out
+
+    def score(self, bone_index: int, tf_world_bone: np.ndarray) -> float:
+        """``S_i``: the sum of the per-camera correlations."""
         return float(sum(self.camera_scores(bone_index, tf_world_bone).values()))

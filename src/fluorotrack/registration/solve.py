@@ -37,6 +37,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+import cv2
 import numpy as np
 
 from fluorotrack.errors import InputError
@@ -50,6 +51,7 @@ from fluorotrack.imaging.edges import (
     edge_image,
     gradient_magnitude,
     scaled_length,
+    to_8bit_float,
     warp_trapezoid,
 )
 from fluorotrack.models.bone import BoneModel
@@ -57,11 +59,13 @@ from fluorotrack.models.sdf import penetration_depth
 from fluorotrack.registration.contours import offset_bone
 from fluorotrack.registration.optimizer import fd_bfgs
 from fluorotrack.registration.penalty import PenetrationPenalty
-from fluorotrack.registration.similarity import EdgeSimilarity
+from fluorotrack.registration.similarity import EdgeSimilarity, PathLengthSimilarity
 
 #: Similarity modes: the paper's binary edge image ``F``; ``F`` blurred by a Gaussian;
-#: the gradient magnitude of the frame correlated (zero-mean) with ``V'``.
-SIMILARITY_MODES = ("paper", "gaussian", "gradient")
+#: the gradient magnitude of the frame correlated (zero-mean) with ``V'``; the frame
+#: correlated with the mesh's projected path length (:class:`~.similarity.
+#: PathLengthSimilarity`).
+SIMILARITY_MODES = ("paper", "gaussian", "gradient", "pathlength")
 
 
 @dataclass
@@ -96,7 +100,9 @@ class RegistrationOptions:
         ``"paper"`` (binary Canny ``F``, Eq. 1), ``"gaussian"`` (``F`` blurred by
         ``edge_sigma``) or ``"gradient"`` (``F`` = gradient magnitude of the frame after
         the Gaussian filter, no Canny; each camera term the Pearson correlation of ``F``
-        and ``V'`` over the ROI).
+        and ``V'`` over the ROI) or ``"pathlength"`` (the windowed frame, negated and
+        blurred by ``gaussian_sigma``, against the mesh's projected path length blurred by
+        ``pathlength_sigma``; see :class:`~.similarity.PathLengthSimilarity`).
     edge_sigma : float
         Blur (px) of ``F`` in the ``"gaussian"`` mode.
     canny_low, canny_high : float
@@ -138,6 +144,11 @@ class RegistrationOptions:
         inside the surface) lies inside its geometric silhouette, so the exact contour
         correlates best with a slightly enlarged or tilted pose. Only the contours move;
         the penalty uses the meshes as they are.
+    pathlength_sigma : float
+        Gaussian blur (px) of the path-length image in the ``"pathlength"`` mode.
+    pathlength_measure : str
+        ``"gradient"`` (gradient correlation) or ``"intensity"`` (Pearson correlation of
+        the images) in the ``"pathlength"`` mode.
     """
 
     mu: float = 1000.0
@@ -166,6 +177,8 @@ class RegistrationOptions:
     pyramid: bool = False
     pyramid_scale: float = 0.5
     contour_offset_mm: float = 0.0
+    pathlength_sigma: float = 1.0
+    pathlength_measure: str = "gradient"
 
     def __post_init__(self) -> None:
         self.steps = tuple(float(s) for s in self.steps)
@@ -179,6 +192,11 @@ class RegistrationOptions:
             raise InputError(
                 f"[registration] dilation_profile: {self.dilation_profile!r} "
                 "is not 'ramp' or 'flat'"
+            )
+        if self.pathlength_measure not in ("gradient", "intensity"):
+            raise InputError(
+                f"[registration] pathlength_measure: {self.pathlength_measure!r} "
+                "is not 'gradient' or 'intensity'"
             )
         if self.penalty_stages not in ("all", "last"):
             raise InputError(
@@ -314,11 +332,14 @@ class PreparedFrame:
         Gradient magnitude per camera (the ``"gradient"`` similarity), else None.
     frame : int or None
         Frame index, when given to :meth:`FrameRegistrar.prepare`.
+    attenuation : dict of str to (H, W) float32 array or None
+        Negated, windowed, blurred frame per camera (the ``"pathlength"`` similarity).
     """
 
     edges: dict[str, np.ndarray]
     frame: int | None = None
     gradients: dict[str, np.ndarray] | None = None
+    attenuation: dict[str, np.ndarray] | None = None
 
 
 def _setting(settings: Any, key: str) -> Any:
@@ -403,6 +424,14 @@ class FrameRegistrar:
         """Gradient magnitude of a frame (trapezoid, 0..255 window, Gaussian, Sobel)."""
         return gradient_magnitude(self._checked(cam, image), sigma=self.options.gaussian_sigma)
 
+    def attenuation_image(self, cam: str, image: np.ndarray) -> np.ndarray:
+        """Negated frame on the 0..255 window, blurred by ``gaussian_sigma`` (bone bright)."""
+        work = -to_8bit_float(self._checked(cam, image))
+        sigma = self.options.gaussian_sigma
+        if sigma > 0:
+            work = cv2.GaussianBlur(work, (0, 0), sigmaX=sigma, sigmaY=sigma)
+        return work
+
     def edge_image(self, cam: str, image: np.ndarray) -> np.ndarray:
         """Edge image ``F`` of one camera's raw frame (trapezoid, Gaussian, Canny, filter)."""
         camera = self.cameras[cam]
@@ -438,9 +467,12 @@ class FrameRegistrar:
         gradients = None
         if self.options.similarity == "gradient":
             gradients = {c: self.gradient_image(c, images[c]) for c in self.cameras}
+        attenuation = None
+        if self.options.similarity == "pathlength":
+            attenuation = {c: self.attenuation_image(c, images[c]) for c in self.cameras}
         prepared = PreparedFrame(
             edges={c: self.edge_image(c, images[c]) for c in self.cameras}, frame=frame,
-            gradients=gradients,
+            gradients=gradients, attenuation=attenuation,
         )
         if frame is not None:
             if len(self._cache) >= 4:
@@ -458,12 +490,22 @@ class FrameRegistrar:
 
     def similarity(
         self, prepared: PreparedFrame, initial: list[np.ndarray], *, blur_px: float = 0.0
-    ) -> EdgeSimilarity:
-        """Return the Eq. (1) term for this frame, its ROIs fixed by the initial poses.
+    ) -> EdgeSimilarity | PathLengthSimilarity:
+        """Return the similarity term for this frame, its ROIs fixed by the initial poses.
 
-        ``blur_px > 0`` blurs ``F`` by that Gaussian sigma (the pyramid's stages).
+        ``blur_px > 0`` blurs ``F`` by that Gaussian sigma (the pyramid's stages; in the
+        ``"pathlength"`` mode it widens the blur of the path-length image).
         """
         opt = self.options
+        if opt.similarity == "pathlength":
+            if prepared.attenuation is None:
+                raise InputError("prepared frame: no attenuation images (prepared in another mode)")
+            return PathLengthSimilarity(
+                prepared.attenuation, self.cameras, list(self.bones.values()), initial,
+                sigma=float(np.hypot(opt.pathlength_sigma, blur_px)),
+                measure=opt.pathlength_measure,
+                roi_margin_px=opt.roi_margin_px, roi_margin_frac=opt.roi_margin_frac,
+            )
         gradient = opt.similarity == "gradient"
         if gradient and prepared.gradients is None:
             raise InputError("prepared frame: no gradient images (prepared in another mode)")
@@ -486,7 +528,9 @@ class FrameRegistrar:
                 values.append(0.5 * (K[0, 0] + K[1, 1]) / np.linalg.norm(c - cam.source_position))
         return float(np.mean(values))
 
-    def _pairs(self, sim: EdgeSimilarity, initial: list[np.ndarray]) -> list[tuple[int, int]]:
+    def _pairs(
+        self, sim: EdgeSimilarity | PathLengthSimilarity, initial: list[np.ndarray]
+    ) -> list[tuple[int, int]]:
         from fluorotrack.models.sdf import bounding_sphere
 
         bones = list(self.bones.values())
