@@ -107,3 +107,28 @@ def test_path_length_similarity_peaks_at_the_true_pose(phantoms, cameras, lump):
                 assert sim.score(0, tf) < best
     with pytest.raises(ValueError, match="measure"):
         PathLengthSimilarity(att, cameras, [lump], [np.eye(4)], measure="other")
+
+
+def test_shell_model_of_the_path_length_similarity(phantoms, cameras, lump):
+    from fluorotrack.imaging.edges import to_8bit_float
+    from fluorotrack.registration.similarity import PathLengthSimilarity
+
+    imgs = phantoms.render_images(cameras, {"lump": lump}, {"lump": np.eye(4)})
+    att = {c: to_8bit_float(-np.log(np.maximum(im, 1) / 50000.0)) for c, im in imgs.items()}
+    plain = PathLengthSimilarity(att, cameras, [lump], [np.eye(4)])
+    shell = PathLengthSimilarity(att, cameras, [lump], [np.eye(4)], shell_mm=2.0)
+    with pytest.raises(ValueError, match="inner"):
+        plain.path_length(0, np.eye(4), "cam1", inner=True)
+    outer = shell.path_length(0, np.eye(4), "cam1")
+    inner = shell.path_length(0, np.eye(4), "cam1", inner=True)
+    # the interior is thinner everywhere and 4 mm thinner through the middle
+    assert np.all(inner <= outer + 1e-3)
+    mid = np.unravel_index(np.argmax(outer), outer.shape)
+    assert outer[mid] - inner[mid] == pytest.approx(4.0, abs=0.5)
+    # a two-density fit is at least as good as the uniform one, and peaks at the truth
+    best = shell.score(0, np.eye(4))
+    assert best >= plain.score(0, np.eye(4)) - 1e-6 and best <= 2.0 + 1e-9
+    for axis in range(3):
+        tf = np.eye(4)
+        tf[axis, 3] = 1.0
+        assert shell.score(0, tf) < best

@@ -44,6 +44,7 @@ from fluorotrack.registration import _kernels
 from fluorotrack.registration.contours import (
     Roi,
     contour_segments_px,
+    offset_bone,
     project,
     projected_roi,
     render_virtual_edges,
@@ -206,6 +207,15 @@ class PathLengthSimilarity:
       to the smooth soft-tissue background);
     - ``measure="intensity"``: the Pearson correlation of ``T`` and ``A``.
 
+    With ``shell_mm > 0`` the bone is modelled as a dense cortical shell of that thickness
+    around a less dense interior: a second path-length image ``T_in`` of the mesh moved
+    inward by ``shell_mm`` (:func:`~.contours.offset_bone`) is rasterised, and each
+    correlation is the multiple correlation of the frame's part with the two parts of
+    ``T - T_in`` (shell) and ``T_in`` (interior), i.e. the best linear
+    mix of the two densities (``sqrt(a^T G^-1 a) / |A|``, G the Gram matrix of the two
+    centred parts, a their products with the centred frame part), signed by the shell's
+    own correlation.
+
     Each camera term lies in [-1, 1]; ``S_i`` is their sum. Unlike the edge terms, the whole
     projected body counts, not only where its contour falls on an edge pixel, so a
     soft (blurred) silhouette does not pull the pose.
@@ -224,6 +234,8 @@ class PathLengthSimilarity:
         Gaussian blur of ``T``, px.
     measure : {"gradient", "intensity"}, optional
         See above.
+    shell_mm : float, optional
+        Cortical shell thickness of the two-density model, mm (0: uniform density).
     roi_margin_px, roi_margin_frac : float, optional
         Enlargement of the ROI.
     """
@@ -237,6 +249,7 @@ class PathLengthSimilarity:
         *,
         sigma: float = 1.0,
         measure: str = "gradient",
+        shell_mm: float = 0.0,
         roi_margin_px: float = 20.0,
         roi_margin_frac: float = 0.1,
     ) -> None:
@@ -246,6 +259,9 @@ class PathLengthSimilarity:
         self.camera_names = list(cameras)
         self.sigma = float(sigma)
         self.measure = measure
+        self.shell_mm = float(shell_mm)
+        self._inner = [offset_bone(b, -self.shell_mm) if self.shell_mm > 0 else None
+                       for b in self.bones]
         self._P = {c: np.asarray(cameras[c].P, dtype=np.float64) for c in self.camera_names}
         self._source = {c: np.asarray(cameras[c].source_position) for c in self.camera_names}
         self.views: list[dict[str, _IntensityView]] = []
@@ -270,10 +286,15 @@ class PathLengthSimilarity:
         """Return the fixed region of interest of a bone in each camera that sees it."""
         return {c: v.roi for c, v in self.views[bone_index].items()}
 
-    def path_length(self, bone_index: int, tf_world_bone: np.ndarray, camera: str
-                    ) -> np.ndarray:
-        """Return the blurred path-length image ``T`` (mm) over the bone's ROI in a camera."""
-        bone = self.bones[bone_index]
+    def path_length(self, bone_index: int, tf_world_bone: np.ndarray, camera: str, *,
+                    inner: bool = False) -> np.ndarray:
+        """Return the blurred path-length image ``T`` (mm) over the bone's ROI in a camera.
+
+        ``inner=True``: that of the interior (the mesh moved inward by ``shell_mm``).
+        """
+        bone = self._inner[bone_index] if inner else self.bones[bone_index]
+        if bone is None:
+            raise ValueError("path_length: no inner surface (shell_mm is 0)")
         roi = self.views[bone_index][camera].roi
         tf = np.asarray(tf_world_bone, dtype=np.float64)
         pts = bone.vertices @ tf[:3, :3].T + tf[:3, 3]
@@ -296,10 +317,31 @@ class PathLengthSimilarity:
         for c, view in self.views[bone_index].items():
             t = self.path_length(bone_index, tf_world_bone, c)
             total = 0.0
-            for (a, na), part in zip(view.parts, self._parts(t), strict=True):
-                p, npart = _centred(part)
-                if na > 0 and npart > 0:
-                    total += float(np.dot(a, p)) / (na * npart)
+            if self.shell_mm > 0:
+                t_in = self.path_length(bone_index, tf_world_bone, c, inner=True)
+                pairs = zip(view.parts, self._parts(t - t_in), self._parts(t_in), strict=True)
+                for (a, na), shell, core in pairs:
+                    p, n_p = _centred(shell)
+                    q, n_q = _centred(core)
+                    if na <= 0 or n_p <= 0:
+                        continue
+                    ap = float(np.dot(a, p)) / (na * n_p)
+                    if n_q <= 0:
+                        total += ap
+                        continue
+                    aq = float(np.dot(a, q)) / (na * n_q)
+                    pq = float(np.dot(p, q)) / (n_p * n_q)
+                    det = 1.0 - pq * pq
+                    if det <= 1e-9:
+                        total += ap
+                        continue
+                    r2 = (ap * ap + aq * aq - 2.0 * ap * aq * pq) / det
+                    total += float(np.copysign(np.sqrt(max(r2, 0.0)), ap))
+            else:
+                for (a, na), part in zip(view.parts, self._parts(t), strict=True):
+                    p, npart = _centred(part)
+                    if na > 0 and npart > 0:
+                        total += float(np.dot(a, p)) / (na * npart)
             out[c] = total / len(view.parts)
         return out
 

@@ -149,6 +149,9 @@ class RegistrationOptions:
     pathlength_measure : str
         ``"gradient"`` (gradient correlation) or ``"intensity"`` (Pearson correlation of
         the images) in the ``"pathlength"`` mode.
+    pathlength_shell_mm : float
+        Cortical shell thickness (mm) of the two-density bone model in the
+        ``"pathlength"`` mode (0: uniform density).
     """
 
     mu: float = 1000.0
@@ -179,6 +182,7 @@ class RegistrationOptions:
     contour_offset_mm: float = 0.0
     pathlength_sigma: float = 1.0
     pathlength_measure: str = "gradient"
+    pathlength_shell_mm: float = 0.0
 
     def __post_init__(self) -> None:
         self.steps = tuple(float(s) for s in self.steps)
@@ -202,6 +206,8 @@ class RegistrationOptions:
             raise InputError(
                 f"[registration] penalty_stages: {self.penalty_stages!r} is not 'all' or 'last'"
             )
+        if self.pathlength_shell_mm < 0:
+            raise InputError("[registration] pathlength_shell_mm: must be >= 0")
         if self.penalty_tolerance_mm < 0:
             raise InputError("[registration] penalty_tolerance_mm: must be >= 0")
         if self.mu < 0:
@@ -503,7 +509,7 @@ class FrameRegistrar:
             return PathLengthSimilarity(
                 prepared.attenuation, self.cameras, list(self.bones.values()), initial,
                 sigma=float(np.hypot(opt.pathlength_sigma, blur_px)),
-                measure=opt.pathlength_measure,
+                measure=opt.pathlength_measure, shell_mm=opt.pathlength_shell_mm,
                 roi_margin_px=opt.roi_margin_px, roi_margin_frac=opt.roi_margin_frac,
             )
         gradient = opt.similarity == "gradient"
