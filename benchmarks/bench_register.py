@@ -7,8 +7,10 @@ Figures (issue 5 acceptance):
   2 mm / 2 deg, seeded), with each setting of :data:`CONFIGS` (``paper``: the paper's
   method, Eq. 1 on Canny edges and the penalty of Eq. 2 throughout; without the penalty;
   with the penalty in the finest stage only; ``gradient``: our gradient-magnitude
-  correlation). Per bone and pooled: mean absolute error per axis (dx, dy, dz mm in the
-  bone's true anatomical axes; theta, phi, psi deg, y-x-z Euler angles of
+  correlation; ``pathlength``: gradient correlation of the frame with the mesh's
+  projected path length, the default of ``fluorotrack register`` with the penalty in the
+  finest stage and a 0.3 mm tolerance). Per bone and pooled: mean absolute error per
+  axis (dx, dy, dz mm in the bone's true anatomical axes; theta, phi, psi deg, y-x-z Euler angles of
   ``R_true^T R_est``), next to the do-nothing baseline (the initial poses as result), and
   against the paper's static 0.27 mm / 0.24 deg.
 - ``single-L1`` (L1 alone, unarticulated): the same for :data:`SINGLE`.
@@ -50,9 +52,13 @@ CONFIGS: dict[str, dict] = {
                               "penalty_stages": "last"},
     "gradient-no-penalty": {"similarity": "gradient", "gaussian_sigma": 1.5,
                             "use_penalty": False},
+    "pathlength": {"similarity": "pathlength", "pathlength_sigma": 2.0},
+    # RECOMMENDED_SETTINGS of registration.solve: the default of `fluorotrack register`
+    "pathlength-penalty-last-tol": {"similarity": "pathlength", "pathlength_sigma": 2.0,
+                                    "penalty_stages": "last", "penalty_tolerance_mm": 0.3},
 }
 #: Settings also run on single-L1 (one bone: no penalty involved).
-SINGLE = ("paper", "gradient-no-penalty")
+SINGLE = ("paper", "gradient-no-penalty", "pathlength")
 #: Settings also run on images rendered from the meshes themselves.
 IDEAL = ("paper", "paper-no-penalty", "paper-penalty-last", "paper-penalty-last-tol")
 

@@ -106,3 +106,22 @@ def test_register_gradient_mode_without_penalty(tiny_trial, tmp_path, capsys):
     assert summary["options"]["use_penalty"] is False
     rows = read_poses_csv(out / "poses.csv")
     assert np.linalg.norm(rows[0].tf_world_bone[:3, 3] - truth[0][:3, 3]) < 1.0
+
+
+def test_register_default_is_the_recommended_setting(tiny_trial, tmp_path, capsys):
+    from fluorotrack.registration.solve import RECOMMENDED_SETTINGS
+
+    root, _, _ = tiny_trial
+    assert main(["register", str(root), "-o", str(tmp_path / "a"), "--frames", "0",
+                 "--json"]) == 0
+    options = json.loads(capsys.readouterr().out)["options"]
+    for key, value in RECOMMENDED_SETTINGS.items():
+        assert options[key] == value
+    # the trial's own table still applies on top
+    assert options["min_contour_px"] == 10.0
+    # naming a mode gives that mode with the dataclass defaults (the paper's penalty)
+    assert main(["register", str(root), "-o", str(tmp_path / "b"), "--frames", "0",
+                 "--similarity", "paper", "--json"]) == 0
+    options = json.loads(capsys.readouterr().out)["options"]
+    assert options["similarity"] == "paper" and options["penalty_stages"] == "all"
+    assert options["penalty_tolerance_mm"] == 0.0

@@ -64,3 +64,15 @@ def test_paper_method_on_images_that_agree_with_the_mesh(single_l1, phantoms):
     r = np.abs(table.rotation).mean()
     assert t < 0.2 and r < 0.6, (t, r)
     assert r < 0.7 * np.abs(baseline.rotation).mean()
+
+
+@pytest.mark.slow
+def test_pathlength_mode_recovers_rotation_of_single_l1(single_l1):
+    """The path-length term fixes what the edge terms cannot on the simulator's DRRs."""
+    table, baseline = _errors(single_l1, "pathlength")
+    t = np.abs(table.translation).mean()
+    r = np.abs(table.rotation).mean()
+    r0 = np.abs(baseline.rotation).mean()
+    # measured at this size: 0.19 mm, 0.23 deg from 0.88 deg (the edge modes stay near 1 deg)
+    assert t < 0.3, t
+    assert r < 0.4 and r < 0.5 * r0, (r, r0)

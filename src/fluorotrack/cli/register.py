@@ -33,8 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "for every frame)",
     )  # fmt: skip
     parser.add_argument(
-        "--similarity", choices=("paper", "gaussian", "gradient"), default=None,
-        help="similarity mode (default: the trial's [registration] table, else paper)",
+        "--similarity", choices=("paper", "gaussian", "gradient", "pathlength"), default=None,
+        help="similarity mode with its own defaults (default: the trial's [registration] "
+        "table, else registration.solve.RECOMMENDED_SETTINGS: pathlength, penalty in the "
+        "last stage)",
     )  # fmt: skip
     parser.add_argument(
         "--no-penalty", action="store_true", help="leave out the penetration penalty of Eq. 2"
@@ -123,12 +125,18 @@ def run(args: argparse.Namespace) -> int:
     """Register the chosen frames and write poses.csv and frames.jsonl."""
     from fluorotrack.io.poses import PoseCsvAppender, PoseRow
     from fluorotrack.io.trial import load_trial
-    from fluorotrack.registration.solve import RegistrationOptions, registrar_from_trial
+    from fluorotrack.registration.solve import (
+        RECOMMENDED_SETTINGS,
+        RegistrationOptions,
+        registrar_from_trial,
+    )
 
     trial = load_trial(args.trial)
     table = dict(trial.options.get("registration", {}) or {})
     if args.similarity is not None:
         table["similarity"] = args.similarity
+    elif "similarity" not in table:
+        table = {**RECOMMENDED_SETTINGS, **table}
     if args.no_penalty:
         table["use_penalty"] = False
     options = RegistrationOptions.from_mapping(table, source=f"{trial.path}: [registration]")

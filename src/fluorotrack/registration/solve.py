@@ -67,6 +67,17 @@ from fluorotrack.registration.similarity import EdgeSimilarity, PathLengthSimila
 #: PathLengthSimilarity`).
 SIMILARITY_MODES = ("paper", "gaussian", "gradient", "pathlength")
 
+#: Settings of ``fluorotrack register`` when neither ``--similarity`` nor the trial's
+#: ``[registration]`` table chooses a similarity: the most accurate setting measured on
+#: the simulator's presets (docs/registration.md, "Measured"). ``RegistrationOptions()``
+#: itself stays the paper's method.
+RECOMMENDED_SETTINGS: dict[str, Any] = {
+    "similarity": "pathlength",
+    "pathlength_sigma": 2.0,
+    "penalty_stages": "last",
+    "penalty_tolerance_mm": 0.3,
+}
+
 
 @dataclass
 class RegistrationOptions:
