@@ -23,7 +23,7 @@ def test_ok_low_and_failed_by_score_ratio():
     tf = np.eye(4)
     assert _classify(1.55, tf).status == OK
     s = _classify(1.1, tf)
-    assert s.status == LOW_SCORE and "median" in s.reason
+    assert s.status == LOW_SCORE and "reference" in s.reason
     assert _classify(0.7, tf).status == FAILED
     assert _classify(0.01, tf, history=()).status == FAILED
     assert _classify(0.5, tf, history=()).status == OK

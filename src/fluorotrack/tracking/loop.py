@@ -62,7 +62,14 @@ from fluorotrack.tracking.predict import (
     constant_velocity,
     predict_by_templates,
 )
-from fluorotrack.tracking.status import FAILED, STATUSES, StatusRules, classify, pose_jump
+from fluorotrack.tracking.status import (
+    FAILED,
+    STATUSES,
+    StatusRules,
+    classify,
+    contour_support,
+    pose_jump,
+)
 
 #: Predictor choices of a run (``[tracking] predictor`` or ``--predictor``).
 PREDICTORS = ("template", "velocity", "previous")
@@ -194,11 +201,14 @@ def frame_order(start: int, stop: int, *, reverse: bool = False) -> list[int]:
 class _BoneState:
     good: list[tuple[int, np.ndarray]] = field(default_factory=list)  # last two good frames
     history: list[float] = field(default_factory=list)
+    support: list[float] = field(default_factory=list)
     landmarks: np.ndarray | None = None
 
-    def add_good(self, frame: int, tf: np.ndarray, score: float) -> None:
+    def add_good(self, frame: int, tf: np.ndarray, score: float,
+                 support: float | None = None) -> None:
         self.good = [*self.good[-1:], (frame, tf)]
         self.history.append(float(score))
+        self.support.append(float("nan") if support is None else float(support))
 
 
 @dataclass
@@ -241,6 +251,16 @@ class TrackSummary:
 
 def _finite_or_none(value: Any) -> float | None:
     return float(value) if value is not None and np.isfinite(value) else None
+
+
+def _penetration_of(name: str, depths: Mapping[str, float]) -> dict[str, float]:
+    """Penetration depths ``"A|B"`` of the registration that involve bone ``name``."""
+    out = {}
+    for key, depth in depths.items():
+        a, _, b = key.partition("|")
+        if name in (a, b):
+            out[b if a == name else a] = float(depth)
+    return out
 
 
 def _as_pose(tf: Any) -> np.ndarray:
@@ -411,7 +431,8 @@ class Tracker:
             state[name].landmarks = np.asarray(lm, dtype=np.float64).reshape(-1, 3)
         for name, status in rec["status"].items():
             if status != FAILED:
-                state[name].add_good(frame, poses[(frame, name)], rec["scores"][name])
+                state[name].add_good(frame, poses[(frame, name)], rec["scores"][name],
+                                     (rec.get("support") or {}).get(name))
 
     def _predict(
         self, k: int, name: str, st: _BoneState, start: np.ndarray,
@@ -450,24 +471,39 @@ class Tracker:
             return guess, fallback, info, None
         return pred.tf_world_bone, "template", info, (guess, fallback)
 
-    def _choose(self, prepared: Any, predicted: dict[str, np.ndarray],
-                predictor: dict[str, str], info: dict[str, dict[str, Any]],
-                alternative: Mapping[str, tuple[np.ndarray, str]]) -> None:
-        """Keep, per bone, the template or the fall-back guess with the higher ``S_i``."""
+    def _register_best(self, prepared: Any, k: int, predicted: dict[str, np.ndarray],
+                       predictor: dict[str, str], info: dict[str, dict[str, Any]],
+                       alternative: Mapping[str, tuple[np.ndarray, str]]) -> FrameResult:
+        """Register from the template and from the fall-back predictions; keep the better.
+
+        Both results are scored by Eq. (2) with one similarity term (ROIs fixed by the
+        fall-back guesses) and their own penetration depths; the template start is kept
+        only when it reaches a strictly higher objective, so the predictor is never worse
+        than its fall-back by the registration's own criterion.
+        """
         names = list(self.bones)
-        alt_poses = {n: alternative[n][0] if n in alternative else predicted[n] for n in names}
-        sim_t = self.registrar.similarity(prepared, [predicted[n] for n in names])
-        sim_a = self.registrar.similarity(prepared, [alt_poses[n] for n in names])
-        for i, name in enumerate(names):
-            if name not in alternative:
-                continue
-            s_t = float(sim_t.score(i, predicted[name]))
-            s_a = float(sim_a.score(i, alt_poses[name]))
-            info[name]["score_template"] = s_t
-            info[name]["score_" + alternative[name][1]] = s_a
-            if s_a > s_t:
-                predicted[name], predictor[name] = alternative[name]
-                info[name]["reason"] = f"{alternative[name][1]} guess scores higher"
+        fallback = {n: alternative[n][0] if n in alternative else predicted[n] for n in names}
+        res_t = self.registrar.register(prepared, predicted, frame=k)
+        res_f = self.registrar.register(prepared, fallback, frame=k)
+        sim = self.registrar.similarity(prepared, [fallback[n] for n in names])
+        opt = self.registrar.options
+        mu = opt.mu if opt.use_penalty else 0.0
+
+        def objective(res: FrameResult) -> float:
+            total = sum(float(sim.score(i, _as_pose(res.poses[n]))) for i, n in enumerate(names))
+            return total - 2.0 * mu * sum(float(v) for v in res.penetration.values())
+
+        obj_t, obj_f = objective(res_t), objective(res_f)
+        for name in alternative:
+            info[name]["objective_template"] = obj_t
+            info[name]["objective_" + alternative[name][1]] = obj_f
+        if np.isfinite(obj_t) and obj_t > obj_f:
+            return res_t
+        for name in alternative:
+            predicted[name], predictor[name] = alternative[name]
+            info[name]["reason"] = (f"registration from the {alternative[name][1]} guess "
+                                    "reaches an objective at least as high")
+        return res_f
 
     def _track_frame(self, k: int, state: dict[str, _BoneState],
                      start: Mapping[str, np.ndarray], *, is_first: bool
@@ -483,19 +519,28 @@ class Tracker:
             )
             if alt is not None:
                 alternative[name] = alt
-        if alternative:
-            self._choose(prepared, predicted, predictor, pred_info, alternative)
-        result: FrameResult = self.registrar.register(prepared, predicted, frame=k)
-        status, reason, rows = {}, {}, []
+        result: FrameResult = (
+            self._register_best(prepared, k, predicted, predictor, pred_info, alternative)
+            if alternative else self.registrar.register(prepared, predicted, frame=k)
+        )
+        status, reason, rows, support = {}, {}, [], {}
         new_landmarks: dict[str, list[list[float]]] = {}
         for name, st in state.items():
             tf = _as_pose(result.poses[name]) if name in result.poses else None
             score = _finite_or_none(result.scores.get(name))
             score = float("nan") if score is None else score
+            if tf is not None and np.all(np.isfinite(tf)):
+                support[name] = float(np.mean([
+                    contour_support(self.bones[name], tf, cam, prepared.edges[c],
+                                    tolerance_px=self.options.status.support_px)
+                    for c, cam in self.cameras.items()]))
             verdict = classify(
                 score, tf, centre_model=self.bones[name].centroid, history=st.history,
                 last_good=(st.good[-1][1], st.good[-1][0]) if st.good else None,
                 frame=k, edge_pixels=list(edge_pixels.values()), rules=self.options.status,
+                predicted=predicted[name] if predictor[name] != "initial" else None,
+                support=support.get(name), support_history=st.support,
+                penetration=_penetration_of(name, result.penetration),
             )
             status[name] = verdict.status
             if verdict.reason:
@@ -521,6 +566,7 @@ class Tracker:
             "predictor": predictor,
             "prediction": {n: v for n, v in pred_info.items() if v},
             "reason": reason,
+            "support": {n: _finite_or_none(v) for n, v in support.items()},
             "edge_pixels": edge_pixels,
             "registration": {key: v for key, v in result.to_json().items()
                              if key not in ("frame", "poses", "scores", "status")},

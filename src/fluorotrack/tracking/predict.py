@@ -40,6 +40,12 @@ from fluorotrack.imaging.templates import (
     template_size_for,
 )
 
+#: Default template side at the paper's 2688 px width: twice the paper's 30 px (31 px at
+#: 1344 px). Measured on spine4-dynamic (binning 2) from the true previous poses, the paper's
+#: scaled 15 px predicted 75 % of bone-frames with a median error of 1.05 mm / 3.5 deg, 31 px
+#: all of them with 0.66 mm / 1.4 deg: smooth DRR-like images need larger patches.
+DEFAULT_TEMPLATE_PX_AT_PAPER_WIDTH = 62
+
 #: Most landmark triples a rigid-motion consensus tries.
 _MAX_TRIPLES = 200
 
@@ -94,8 +100,9 @@ class TemplateOptions:
     Attributes
     ----------
     template_px : int or None
-        Template side, px (odd); None: the paper's 30 px at 2688 px scaled with each image's
-        width (:func:`~fluorotrack.imaging.templates.template_size_for`).
+        Template side, px (odd); None: :data:`DEFAULT_TEMPLATE_PX_AT_PAPER_WIDTH` (62 px, twice
+        the paper's 30 px) at 2688 px scaled with each image's width
+        (:func:`~fluorotrack.imaging.templates.template_size_for`): 31 px at 1344 px.
     search_px : int or None
         Half-width of the search window around the guess, px; None: four template sides.
     min_correlation : float
@@ -144,7 +151,7 @@ class TemplateOptions:
     def template_size(self, camera: Camera) -> int:
         """Return the template side used in ``camera``'s images, px."""
         return self.template_px if self.template_px is not None else template_size_for(
-            camera.width
+            camera.width, paper_px=DEFAULT_TEMPLATE_PX_AT_PAPER_WIDTH
         )
 
     def search_radius(self, camera: Camera) -> int:

@@ -10,9 +10,23 @@ The rules, applied in this order to each bone after its frame was registered (de
    ``max_translation_mm`` (centroid displacement) or ``max_rotation_deg`` per frame of gap:
    bones cannot move that fast between two frames; a registration that did has diverged.
 3. ``failed`` when the score ``S_i`` (Eq. 1, at most 2) is below ``min_score``, or below
-   ``fail_ratio`` times the median score of the bone's earlier good frames in this run
-   (``ok`` or ``low-score``; the median needs at least one earlier good frame).
-4. ``low-score`` when ``S_i`` is below ``low_ratio`` times that median.
+   ``fail_ratio`` times the bone's reference score: the median of its first
+   ``reference_frames`` good frames in this run (a fixed reference, so a slow decline is not
+   absorbed by a running median; needs at least one earlier good frame).
+4. ``low-score`` (a suspect pose, kept in ``poses.csv`` with its reason) when any of:
+
+   - ``S_i`` is below ``low_ratio`` times the reference score;
+   - the contour support (:func:`contour_support`, mean over the views: the fraction of the
+     projected occluding contour within ``support_px`` of an edge pixel) is below
+     ``support_ratio`` times the median support of the bone's first ``reference_frames``
+     good frames;
+   - the registration moved the bone from its prediction by more than
+     ``max_correction_mm`` or ``max_correction_deg`` per frame of gap since its last good
+     frame (a jump against the prediction);
+   - the registration left the prediction unchanged (``unrefined``: no image evidence
+     refined this pose; a run of such frames is prediction only);
+   - the bone penetrates a neighbour by more than ``max_penetration_mm``
+     (``models.sdf.penetration_depth`` as reported by the registration).
 5. ``ok`` otherwise.
 
 A failed bone has no row in ``poses.csv`` (never a made-up pose); the failure and its reason
@@ -21,12 +35,16 @@ are recorded in ``frames.jsonl``. The next frame is predicted from the last good
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
+import cv2
 import numpy as np
 
+from fluorotrack.geometry.camera import Camera
 from fluorotrack.geometry.transforms import apply_transform, rotation_angle_deg
+from fluorotrack.registration.contours import occluding_contour_segments
 
 OK = "ok"
 LOW_SCORE = "low-score"
@@ -52,6 +70,18 @@ class StatusRules:
         Largest rotation per frame, degrees.
     min_edge_pixels : int
         Fewest edge pixels in each view's edge image.
+    reference_frames : int
+        The bone's first good frames whose median score (and contour support) is the
+        reference of the ratio rules.
+    support_px : float
+        Distance within which an edge pixel supports a contour sample, px.
+    support_ratio : float
+        ``low-score`` below this fraction of the reference contour support.
+    max_correction_mm, max_correction_deg : float
+        ``low-score`` when the registration moved the bone further than this from its
+        prediction.
+    max_penetration_mm : float
+        ``low-score`` when the bone penetrates a neighbour deeper than this.
     """
 
     low_ratio: float = 0.8
@@ -60,6 +90,12 @@ class StatusRules:
     max_translation_mm: float = 25.0
     max_rotation_deg: float = 25.0
     min_edge_pixels: int = 50
+    reference_frames: int = 5
+    support_px: float = 2.0
+    support_ratio: float = 0.6
+    max_correction_mm: float = 10.0
+    max_correction_deg: float = 10.0
+    max_penetration_mm: float = 1.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.fail_ratio <= self.low_ratio <= 1.0:
@@ -68,6 +104,12 @@ class StatusRules:
             )
         if self.max_translation_mm <= 0 or self.max_rotation_deg <= 0:
             raise ValueError("max_translation_mm and max_rotation_deg must be positive")
+        if self.reference_frames < 1:
+            raise ValueError(f"reference_frames must be >= 1, got {self.reference_frames}")
+        if self.max_correction_mm <= 0 or self.max_correction_deg <= 0:
+            raise ValueError("max_correction_mm and max_correction_deg must be positive")
+        if not 0.0 <= self.support_ratio <= 1.0 or self.support_px <= 0:
+            raise ValueError("need 0 <= support_ratio <= 1 and support_px > 0")
 
 
 @dataclass(frozen=True)
@@ -76,6 +118,12 @@ class BoneStatus:
 
     status: str
     reason: str = ""
+
+
+def _reference(values: Sequence[float], n: int) -> float | None:
+    """Median of the first ``n`` finite values, None when there are none."""
+    first = np.asarray([v for v in values if v is not None and np.isfinite(v)][:n], np.float64)
+    return float(np.median(first)) if first.size else None
 
 
 def pose_jump(
@@ -112,6 +160,10 @@ def classify(
     frame: int,
     edge_pixels: Sequence[int],
     rules: StatusRules | None = None,
+    predicted: np.ndarray | None = None,
+    support: float | None = None,
+    support_history: Sequence[float] = (),
+    penetration: Mapping[str, float] | None = None,
 ) -> BoneStatus:
     """Apply the status rules to one bone of one registered frame.
 
@@ -133,10 +185,20 @@ def classify(
         Edge pixel count of each view's edge image in this frame.
     rules : StatusRules, optional
         Thresholds.
+    predicted : (4, 4) array_like, optional
+        The pose registration started from (its prediction): the correction and
+        ``unrefined`` rules.
+    support : float, optional
+        The bone's contour support in this frame (:func:`contour_support`, mean over views).
+    support_history : sequence of float
+        Contour supports of the bone's earlier good frames in this run.
+    penetration : mapping of str to float, optional
+        Penetration depth (mm) into each neighbour, by neighbour name.
 
     Returns
     -------
     BoneStatus
+        The first rule that applies; several ``low-score`` reasons are joined by ``"; "``.
     """
     rules = rules or StatusRules()
     if edge_pixels and min(edge_pixels) < rules.min_edge_pixels:
@@ -154,14 +216,88 @@ def classify(
             )
     if score < rules.min_score:
         return BoneStatus(FAILED, f"score {score:.3f} below {rules.min_score}")
-    if len(history):
-        median = float(np.median(np.asarray(history, dtype=np.float64)))
-        if score < rules.fail_ratio * median:
+    suspect = []
+    reference = _reference(history, rules.reference_frames)
+    if reference is not None:
+        if score < rules.fail_ratio * reference:
             return BoneStatus(
-                FAILED, f"score {score:.3f} below {rules.fail_ratio} x median {median:.3f}"
+                FAILED, f"score {score:.3f} below {rules.fail_ratio} x reference {reference:.3f}"
             )
-        if score < rules.low_ratio * median:
-            return BoneStatus(
-                LOW_SCORE, f"score {score:.3f} below {rules.low_ratio} x median {median:.3f}"
-            )
+        if score < rules.low_ratio * reference:
+            suspect.append(f"score {score:.3f} below {rules.low_ratio} x reference {reference:.3f}")
+    ref_support = _reference(support_history, rules.reference_frames)
+    if support is not None and ref_support is not None and np.isfinite(support) \
+            and support < rules.support_ratio * ref_support:
+        suspect.append(f"contour support {support:.2f} below {rules.support_ratio} x reference "
+                       f"{ref_support:.2f}")
+    if predicted is not None:
+        gap = max(1, abs(frame - last_good[1])) if last_good is not None else 1
+        dist, angle = pose_jump(predicted, tf_world_bone, centre_model)
+        if dist > rules.max_correction_mm * gap or angle > rules.max_correction_deg * gap:
+            suspect.append(f"registration moved {dist:.1f} mm / {angle:.1f} deg from the "
+                           "prediction")
+        elif dist < 1e-9 and angle < 1e-9:
+            suspect.append("unrefined: registration left the prediction unchanged")
+    for other, depth in (penetration or {}).items():
+        if np.isfinite(depth) and depth > rules.max_penetration_mm:
+            suspect.append(f"penetrates {other} by {depth:.1f} mm")
+    if suspect:
+        return BoneStatus(LOW_SCORE, "; ".join(suspect))
     return BoneStatus(OK)
+
+
+def contour_support(
+    bone: Any,
+    tf_world_bone: np.ndarray,
+    camera: Camera,
+    edges: np.ndarray,
+    *,
+    tolerance_px: float = 2.0,
+    spacing_px: float = 1.0,
+) -> float:
+    """Return the fraction of a bone's projected occluding contour that image edges support.
+
+    The contour (:func:`fluorotrack.registration.contours.occluding_contour_segments`) is
+    sampled every ``spacing_px`` along its segments; a sample is supported when an edge
+    pixel of ``edges`` lies within ``tolerance_px`` of it (Euclidean distance transform of
+    the non-edge pixels). Samples outside the image count as unsupported.
+
+    Parameters
+    ----------
+    bone : BoneModel
+        The bone.
+    tf_world_bone : (4, 4) array_like
+        Its pose.
+    camera : Camera
+        The view.
+    edges : (H, W) array
+        Edge image of the view (non-zero on edges).
+    tolerance_px : float, optional
+        Largest distance from a contour sample to an edge pixel, px.
+    spacing_px : float, optional
+        Sampling step along the contour, px.
+
+    Returns
+    -------
+    float
+        Supported fraction in ``[0, 1]``; NaN when the contour is empty.
+    """
+    segments = occluding_contour_segments(bone, np.asarray(tf_world_bone, np.float64), camera)
+    if len(segments) == 0:
+        return float("nan")
+    a, b = segments[:, 0], segments[:, 1]
+    lengths = np.linalg.norm(b - a, axis=1)
+    counts = np.maximum(1, np.ceil(lengths / spacing_px).astype(int))
+    seg = np.repeat(np.arange(len(segments)), counts)
+    start = np.cumsum(counts) - counts
+    t = (np.arange(int(counts.sum())) - np.repeat(start, counts) + 0.5) / counts[seg]
+    pts = a[seg] + t[:, None] * (b[seg] - a[seg])
+    mask = np.asarray(edges) == 0
+    dist = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    h, w = dist.shape
+    iu = np.rint(pts[:, 0]).astype(int)
+    iv = np.rint(pts[:, 1]).astype(int)
+    inside = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
+    supported = np.zeros(len(pts), dtype=bool)
+    supported[inside] = dist[iv[inside], iu[inside]] <= tolerance_px
+    return float(np.mean(supported))
