@@ -59,7 +59,14 @@ def test_json_summary(uninterrupted):
     out, summary = uninterrupted
     assert summary["frames"] == N and summary["done"] == N and summary["resumed"] == 0
     assert summary["status_counts"]["E"]["ok"] == N
-    assert summary["predictor_counts"]["E"]["template"] >= N - 3
+    counts = summary["predictor_counts"]["E"]
+    assert counts["initial"] == 1 and counts["template"] + counts["velocity"] + counts[
+        "previous"] == N - 1
+    # templates gave a pose in most frames; registration from it and from the fall-back
+    # decided which start was kept (both objectives recorded)
+    records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    both = [r for r in records if "objective_template" in r["prediction"].get("E", {})]
+    assert len(both) >= N - 3
     assert summary["seconds_per_frame"] > 0
     assert (out / "track.json").exists() and _lines(out / "frames.jsonl") == N
 

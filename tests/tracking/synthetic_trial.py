@@ -112,7 +112,9 @@ def write_synthetic_trial(folder, n_frames=8, *, blank=(), seed=0, tracking=None
         "cameras": {n: {"images": f"images/{n}", "projection": c.P, "canny_low": 20.0,
                         "canny_high": 40.0} for n, c in cameras.items()},
         "bones": {"E": {"mesh": "meshes/E.stl", "initial_pose": initial}},
-        "registration": registration or {},
+        # The paper's edge similarity: the phantom is a sharp-edged textured ellipsoid (the
+        # recommended path-length mode, made for soft DRR edges, turns it 6-21 deg).
+        "registration": {"similarity": "paper", **(registration or {})},
         "tracking": {"template_px": 15, **(tracking or {})},
     }
     write_trial(folder, spec)

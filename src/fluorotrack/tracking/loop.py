@@ -50,6 +50,7 @@ from fluorotrack.errors import InputError
 from fluorotrack.imaging.edges import warp_trapezoid
 from fluorotrack.io.poses import PoseRow
 from fluorotrack.registration.solve import (
+    RECOMMENDED_SETTINGS,
     FrameRegistrar,
     FrameResult,
     RegistrationOptions,
@@ -279,7 +280,8 @@ class Tracker:
     options : TrackingOptions, optional
         Default: the trial's ``[tracking]`` table.
     registration : RegistrationOptions, optional
-        Default: the trial's ``[registration]`` table.
+        Default: the trial's ``[registration]`` table; when it chooses no ``similarity``,
+        on top of ``registration.solve.RECOMMENDED_SETTINGS`` (as ``fluorotrack register``).
     registrar : FrameRegistrar, optional
         Use this registrar (its cameras and bones) instead of building one from the trial.
     """
@@ -297,6 +299,13 @@ class Tracker:
             table = (trial.options or {}).get("tracking", {})
             options = TrackingOptions.from_mapping(table, source=f"{trial.path}: [tracking]")
         self.options = options
+        if registrar is None and registration is None:
+            table = dict((trial.options or {}).get("registration", {}) or {})
+            if "similarity" not in table:
+                table = {**RECOMMENDED_SETTINGS, **table}
+            registration = RegistrationOptions.from_mapping(
+                table, source=f"{trial.path}: [registration]"
+            )
         self.registrar = registrar or registrar_from_trial(trial, registration)
         self.cameras = self.registrar.cameras
         self.bones = self.registrar.bones
