@@ -50,3 +50,20 @@ def test_evaluate_bad_inputs(synthetic_trial, capsys, tmp_path):
                "--unarticulated", "Z"])
     assert rc == 2
     assert "Z not among the truth bones" in capsys.readouterr().err
+
+
+def test_load_result_reads_register_output(synthetic_trial, tmp_path):
+    # `fluorotrack register` writes one status string per frame in frames.jsonl and the
+    # per-bone status in poses.csv; evaluate must read both layouts.
+    import shutil
+
+    out = tmp_path / "register-out"
+    out.mkdir()
+    shutil.copy(synthetic_trial / "result" / "poses.csv", out / "poses.csv")
+    lines = [json.dumps({"frame": k, "status": "unconverged" if k == 1 else "ok"})
+             for k in range(4)]
+    (out / "frames.jsonl").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    result = load_result(out)
+    assert result.status[(0, "A")] == "ok"
+    assert result.status[(1, "A")] == "ok"  # the row's own status wins
+    assert (3, "B") not in result.status  # no row, no made-up status

@@ -109,7 +109,14 @@ def load_result(path: Path) -> Result:
 
         for rec in read_frame_records(records_path):
             k = int(rec["frame"])
-            for bone, st in (rec.get("status") or {}).items():
+            status = rec.get("status")
+            if isinstance(status, str):
+                # `register` writes one status per frame; its rows carry the per-bone ones.
+                for bone in result.poses:
+                    if k in result.poses[bone]:
+                        result.status.setdefault((k, bone), status)
+                status = None
+            for bone, st in (status or {}).items():
                 result.status[(k, bone)] = str(st)
             for bone, sc in (rec.get("scores") or {}).items():
                 if sc is not None and np.isfinite(float(sc)):
