@@ -156,3 +156,26 @@ def test_tracking_options_from_table():
         TrackingOptions.from_mapping({"predictor": "magic"})
     with pytest.raises(InputError, match="template_px"):
         TrackingOptions.from_mapping({"template_px": 14})
+
+
+def test_divergence_is_never_ok(helpers, tmp_path):
+    # Registration crippled (one iteration of 0.01 mm steps) and each frame started from the
+    # last result: the poses stay behind the moving bone. Every pose more than 3 mm from the
+    # truth must be flagged (failed, or low-score with its reason), never ``ok``.
+    folder = tmp_path / "trial"
+    truth = helpers.write_synthetic_trial(
+        folder, 10, registration={"max_iterations": 1, "steps": [0.01]},
+        tracking={"predictor": "previous"},
+    )
+    track_trial(load_trial(folder), tmp_path / "out")
+    recs = {r["frame"]: r for r in _records(tmp_path / "out")}
+    poses = _poses(tmp_path / "out")
+    flagged = 0
+    for k in range(10):
+        status = recs[k]["status"]["E"]
+        if (k, "E") in poses:
+            err = np.linalg.norm(poses[(k, "E")][:3, 3] - truth[k][:3, 3])
+            assert err <= 3.0 or status != "ok", (k, err)
+        flagged += status != "ok"
+        assert status == "ok" or recs[k]["reason"]["E"]
+    assert flagged >= 5

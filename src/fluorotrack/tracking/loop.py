@@ -65,6 +65,7 @@ from fluorotrack.tracking.predict import (
 )
 from fluorotrack.tracking.status import (
     FAILED,
+    OK,
     STATUSES,
     StatusRules,
     classify,
@@ -206,10 +207,11 @@ class _BoneState:
     landmarks: np.ndarray | None = None
 
     def add_good(self, frame: int, tf: np.ndarray, score: float,
-                 support: float | None = None) -> None:
+                 support: float | None = None, *, reference: bool = True) -> None:
         self.good = [*self.good[-1:], (frame, tf)]
-        self.history.append(float(score))
-        self.support.append(float("nan") if support is None else float(support))
+        if reference:  # only ``ok`` frames make the reference of the ratio rules
+            self.history.append(float(score))
+            self.support.append(float("nan") if support is None else float(support))
 
 
 @dataclass
@@ -441,7 +443,8 @@ class Tracker:
         for name, status in rec["status"].items():
             if status != FAILED:
                 state[name].add_good(frame, poses[(frame, name)], rec["scores"][name],
-                                     (rec.get("support") or {}).get(name))
+                                     (rec.get("support") or {}).get(name),
+                                     reference=status == OK)
 
     def _predict(
         self, k: int, name: str, st: _BoneState, start: np.ndarray,

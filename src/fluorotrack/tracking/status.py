@@ -11,7 +11,7 @@ The rules, applied in this order to each bone after its frame was registered (de
    bones cannot move that fast between two frames; a registration that did has diverged.
 3. ``failed`` when the score ``S_i`` (Eq. 1, at most 2) is below ``min_score``, or below
    ``fail_ratio`` times the bone's reference score: the median of its first
-   ``reference_frames`` good frames in this run (a fixed reference, so a slow decline is not
+   ``reference_frames`` ``ok`` frames in this run (a fixed reference, so a slow decline is not
    absorbed by a running median; needs at least one earlier good frame).
 4. ``low-score`` (a suspect pose, kept in ``poses.csv`` with its reason) when any of:
 
@@ -19,7 +19,7 @@ The rules, applied in this order to each bone after its frame was registered (de
    - the contour support (:func:`contour_support`, mean over the views: the fraction of the
      projected occluding contour within ``support_px`` of an edge pixel) is below
      ``support_ratio`` times the median support of the bone's first ``reference_frames``
-     good frames;
+     ``ok`` frames;
    - the registration moved the bone from its prediction by more than
      ``max_correction_mm`` or ``max_correction_deg`` per frame of gap since its last good
      frame (a jump against the prediction);
@@ -176,7 +176,7 @@ def classify(
     centre_model : (3,) array_like
         The bone's centroid in model coordinates.
     history : sequence of float
-        Scores of the bone's earlier good frames in this run.
+        Scores of the bone's earlier ``ok`` frames in this run.
     last_good : ((4, 4) array, int) or None
         The bone's last good pose and its frame.
     frame : int
@@ -191,7 +191,7 @@ def classify(
     support : float, optional
         The bone's contour support in this frame (:func:`contour_support`, mean over views).
     support_history : sequence of float
-        Contour supports of the bone's earlier good frames in this run.
+        Contour supports of the bone's earlier ``ok`` frames in this run.
     penetration : mapping of str to float, optional
         Penetration depth (mm) into each neighbour, by neighbour name.
 
