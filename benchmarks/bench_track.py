@@ -2,8 +2,8 @@
 
 Figures (issue 6 acceptance):
 
-- ``dynamic``: ``spine4-dynamic`` (36 frames, binning 2) tracked with template prediction:
-  frames tracked, per-status counts, mean absolute error per axis (dx, dy, dz mm in each
+- ``dynamic``: ``spine4-dynamic`` (36 frames, binning 2) tracked with template prediction
+  and, as its baseline, constant velocity only (``--dynamic-predictors``): frames tracked, per-status counts, mean absolute error per axis (dx, dy, dz mm in each
   bone's true anatomical axes; theta, phi, psi deg, y-x-z Euler angles of
   ``R_true^T R_est``) per bone and pooled, against the paper's dynamic 0.36 mm / 0.42 deg.
 - ``fast``: ``spine4-fast`` (6-10 mm, 5-8 deg between frames) tracked three times: with
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--fast", default=None, help="existing spine4-fast trial folder")
     parser.add_argument("--skip-dynamic", action="store_true")
     parser.add_argument("--skip-fast", action="store_true")
-    parser.add_argument("--dynamic-predictors", default="template",
+    parser.add_argument("--dynamic-predictors", default="template,velocity",
                         help="comma-separated predictors for the dynamic trial")
     args = parser.parse_args(argv)
 
