@@ -489,7 +489,8 @@ class Tracker:
         """Register from the template and from the fall-back predictions; keep the better.
 
         Both results are scored by Eq. (2) with one similarity term (ROIs fixed by the
-        fall-back guesses) and their own penetration depths; the template start is kept
+        fall-back guesses) and their own penetration depths (beyond the registration's
+        ``penalty_tolerance_mm``, as its penalty); the template start is kept
         only when it reaches a strictly higher objective, so the predictor is never worse
         than its fall-back by the registration's own criterion.
         """
@@ -500,10 +501,12 @@ class Tracker:
         sim = self.registrar.similarity(prepared, [fallback[n] for n in names])
         opt = self.registrar.options
         mu = opt.mu if opt.use_penalty else 0.0
+        tolerance = float(opt.penalty_tolerance_mm)
 
         def objective(res: FrameResult) -> float:
             total = sum(float(sim.score(i, _as_pose(res.poses[n]))) for i, n in enumerate(names))
-            return total - 2.0 * mu * sum(float(v) for v in res.penetration.values())
+            excess = sum(max(0.0, float(v) - tolerance) for v in res.penetration.values())
+            return total - 2.0 * mu * excess
 
         obj_t, obj_f = objective(res_t), objective(res_f)
         for name in alternative:
