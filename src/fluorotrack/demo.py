@@ -91,7 +91,7 @@ class DemoSettings:
 
     binning: int = 4
     static_frames: int = 5
-    dynamic_frames: int = 36
+    dynamic_frames: int = 24
     single_frames: int = 5
     seed: int = 0
     overlay_every: int = 3
