@@ -15,6 +15,7 @@ there.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -167,11 +168,21 @@ def build_bone_model(
     )
 
 
+def _code_hash() -> str:
+    """Short hash of the sources that shape the demo meshes (so stale caches rebuild)."""
+    here = Path(__file__).resolve().parent
+    digest = hashlib.sha256()
+    for name in ("volume.py", "segmentation.py", "meshing.py", "anatomy.py", "demo.py"):
+        digest.update((here / name).read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def _manifest_key(target_faces: int, fmt: str) -> dict[str, Any]:
     from fluorotrack.data import CT_FILES, VERTEBRAE
 
     return {
         "version": DEMO_VERSION,
+        "code": _code_hash(),
         "target_faces": int(target_faces),
         "format": fmt,
         "bones": dict(VERTEBRAE),
