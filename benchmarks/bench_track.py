@@ -3,9 +3,10 @@
 Figures (issue 6 acceptance):
 
 - ``dynamic``: ``spine4-dynamic`` (36 frames, binning 2) tracked with template prediction
-  and, as its baseline, constant velocity only (``--dynamic-predictors``): frames tracked, per-status counts, mean absolute error per axis (dx, dy, dz mm in each
-  bone's true anatomical axes; theta, phi, psi deg, y-x-z Euler angles of
-  ``R_true^T R_est``) per bone and pooled, against the paper's dynamic 0.36 mm / 0.42 deg.
+  and, as its baseline, constant velocity only (``--dynamic-predictors``): frames tracked,
+  per-status counts, mean absolute error per axis (dx, dy, dz mm in each bone's true
+  anatomical axes; theta, phi, psi deg, y-x-z Euler angles of ``R_true^T R_est``) per bone
+  and pooled, against the paper's dynamic 0.36 mm / 0.42 deg.
 - ``fast``: ``spine4-fast`` (6-10 mm, 5-8 deg between frames) tracked three times: with
   template prediction, with constant velocity only (``--no-template``), and from the
   previous frame's result (the paper's plain frame-by-frame registration). Baselines of
