@@ -47,7 +47,8 @@ def simulated_trial(demo_meshes_dir: Path):
 
     Renders a small trial (binning 8, i.e. 336 x 276 pixels, unless overridden) with the
     simulator into ``cache_dir()/"test-trials"/<preset>-<key>``, the key hashing the preset,
-    the settings and the simulator's code version, so later runs and other tests re-use it.
+    the settings, the simulator's code version and the meshes' manifest, so later runs and
+    other tests re-use it.
     Overrides are :class:`fluorotrack.simulate.trial.SimulationOptions` fields or fields of
     its geometry / formation / motion settings (``frames=2``, ``binning=4``, ``markers=True``,
     ``tilt_deg=3``, ``photons=5e4``, ``fov="thorax"``, ``seed=1``...). Treat the folder as
@@ -70,7 +71,12 @@ def simulated_trial(demo_meshes_dir: Path):
         options = with_overrides(
             SimulationOptions(preset=preset, meshes=str(demo_meshes_dir)), **settings
         )
-        text = json.dumps([options.to_dict(), code_version()], sort_keys=True, default=str)
+        # The meshes' manifest carries their code hash: new meshes give a new trial.
+        manifest = (demo_meshes_dir / "demo-meshes.json").read_bytes()
+        text = json.dumps(
+            [options.to_dict(), code_version(), hashlib.sha256(manifest).hexdigest()],
+            sort_keys=True, default=str,
+        )
         key = hashlib.sha256(text.encode()).hexdigest()[:16]
         folder = cache_dir() / "test-trials" / f"{preset}-{key}"
         if not (folder / "simulation.json").is_file():
