@@ -582,33 +582,8 @@ def _track(trial: Path, out: Path) -> tuple[dict[str, Any], list[Path]]:
     return data, [out / "poses.csv"]
 
 
-def evaluable_result(result: Path) -> Path:
-    """Return the folder ``fluorotrack evaluate``/``report`` should read for ``result``.
-
-    ``fluorotrack register`` writes one status string per frame in ``frames.jsonl`` while
-    ``evaluate`` and ``report`` read per-bone statuses there (as ``track`` writes them) and
-    stop with an AttributeError on register's records. Until the two agree, a register
-    result is evaluated from its ``poses.csv`` alone (which holds the same per-bone
-    ``score`` and ``status`` columns), copied into ``result/poses-only/``.
-    """
-    records = result / "frames.jsonl"
-    if records.is_file():
-        first = records.read_text(encoding="utf-8").split("\n", 1)[0]
-        try:
-            status = json.loads(first).get("status")
-        except (json.JSONDecodeError, AttributeError):
-            status = None
-        if isinstance(status, str):
-            alone = result / "poses-only"
-            alone.mkdir(exist_ok=True)
-            shutil.copyfile(result / "poses.csv", alone / "poses.csv")
-            return alone
-    return result
-
-
 def _evaluate(trial: Path, result: Path, table: int,
               unarticulated: list[str]) -> tuple[dict[str, Any], list[Path]]:
-    result = evaluable_result(result)
     argv = ["evaluate", str(trial), str(result), "--paper-table", str(table)]
     if unarticulated:
         argv += ["--unarticulated", *unarticulated]
@@ -619,7 +594,6 @@ def _evaluate(trial: Path, result: Path, table: int,
 
 
 def _report(trial: Path, result: Path, out: Path, every: int) -> tuple[dict[str, Any], list[Path]]:
-    result = evaluable_result(result)
     summary = run_command(["report", str(trial), str(result), "-o", str(out),
                            "--overlay-every", str(every)])
     data = {"index": summary.get("index"), "joints": summary.get("joints"),
