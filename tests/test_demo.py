@@ -183,7 +183,8 @@ def test_calibrated_trial_replaces_only_the_cameras(tmp_path: Path) -> None:
     toml = _tiny_trial(tmp_path / "trial")
     true = load_trial(toml)
     shift = np.array([[1, 0, 0.5], [0, 1, 0], [0, 0, 1]])  # 0.5 px along u in cam2
-    calibrated = {"cam1": {"projection": true.cameras["cam1"].P.tolist()},
+    # `fluorotrack calibrate --json` writes "trapezoid": null for an untilted camera
+    calibrated = {"cam1": {"projection": true.cameras["cam1"].P.tolist(), "trapezoid": None},
                   "cam2": {"projection": (shift @ true.cameras["cam2"].P).tolist(),
                            "trapezoid": np.eye(3).tolist()}}
     cams_json = tmp_path / "cameras.json"

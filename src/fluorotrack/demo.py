@@ -498,7 +498,7 @@ def write_calibrated_trial(trial_toml: Path, cameras_json: Path) -> Path:
         for k in ("projection", "dlt", "mayacam", "trapezoid"):
             entry.pop(k, None)
         entry["projection"] = calibrated[name]["projection"]
-        if "trapezoid" in calibrated[name]:
+        if calibrated[name].get("trapezoid") is not None:
             entry["trapezoid"] = calibrated[name]["trapezoid"]
     doc["description"] = (str(doc.get("description", "")) + " [cameras from fluorotrack "
                           "calibrate, fluorotrack demo]").strip()
