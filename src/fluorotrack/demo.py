@@ -80,7 +80,9 @@ class DemoSettings:
     static_frames : int
         Positions of the ``spine4-static`` trial (the paper used 5).
     dynamic_frames : int
-        Frames of the ``spine4-dynamic`` trial.
+        Frames of the ``spine4-dynamic`` trial: 30, the least of the preset's "30+" (its own
+        default is 36), so that the demo stays near 8 minutes on an idle 2-core machine
+        (measured 7.1 minutes from an empty cache with 24 frames, 14 s per tracked frame).
     single_frames : int
         Positions of the ``single-L1`` trial.
     seed : int
@@ -91,7 +93,7 @@ class DemoSettings:
 
     binning: int = 4
     static_frames: int = 5
-    dynamic_frames: int = 24
+    dynamic_frames: int = 30
     single_frames: int = 5
     seed: int = 0
     overlay_every: int = 3
