@@ -125,16 +125,10 @@ class EdgeSimilarity:
         self._P = {c: np.asarray(cameras[c].P, dtype=np.float64) for c in self.camera_names}
         self._source = {c: np.asarray(cameras[c].source_position) for c in self.camera_names}
         self.views: list[dict[str, _View]] = []
-        for bone, tf in zip(self.bones, initial, strict=True):
+        for rois in _fixed_rois(self.bones, initial, cameras, self._P,
+                                roi_margin_px, roi_margin_frac):
             per_cam: dict[str, _View] = {}
-            for c in self.camera_names:
-                cam = cameras[c]
-                roi = projected_roi(
-                    bone, np.asarray(tf, dtype=np.float64), self._P[c], cam.width, cam.height,
-                    margin_px=roi_margin_px, margin_frac=roi_margin_frac,
-                )
-                if roi is None:
-                    continue
+            for c, roi in rois.items():
                 f = np.asarray(edge_images[c])[roi.slices]
                 f = (f > 0).astype(np.float32) if binarize else f.astype(np.float32)
                 if edge_sigma > 0:
@@ -186,6 +180,29 @@ def _sobel(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _centred(a: np.ndarray) -> tuple[np.ndarray, float]:
     a = (a - np.float32(a.mean())).ravel()
     return a, float(np.sqrt(np.dot(a, a)))
+
+
+def _fixed_rois(
+    bones: Sequence[BoneModel],
+    initial: Sequence[np.ndarray],
+    cameras: Mapping[str, Camera],
+    projections: Mapping[str, np.ndarray],
+    margin_px: float,
+    margin_frac: float,
+) -> list[dict[str, Roi]]:
+    """Return, per bone, its fixed ROI in each camera its initial pose projects into."""
+    out: list[dict[str, Roi]] = []
+    for bone, tf in zip(bones, initial, strict=True):
+        rois: dict[str, Roi] = {}
+        for c, cam in cameras.items():
+            roi = projected_roi(
+                bone, np.asarray(tf, dtype=np.float64), projections[c], cam.width, cam.height,
+                margin_px=margin_px, margin_frac=margin_frac,
+            )
+            if roi is not None:
+                rois[c] = roi
+        out.append(rois)
+    return out
 
 
 @dataclass(eq=False)
@@ -265,16 +282,10 @@ class PathLengthSimilarity:
         self._P = {c: np.asarray(cameras[c].P, dtype=np.float64) for c in self.camera_names}
         self._source = {c: np.asarray(cameras[c].source_position) for c in self.camera_names}
         self.views: list[dict[str, _IntensityView]] = []
-        for bone, tf in zip(self.bones, initial, strict=True):
+        for rois in _fixed_rois(self.bones, initial, cameras, self._P,
+                                roi_margin_px, roi_margin_frac):
             per_cam: dict[str, _IntensityView] = {}
-            for c in self.camera_names:
-                cam = cameras[c]
-                roi = projected_roi(
-                    bone, np.asarray(tf, dtype=np.float64), self._P[c], cam.width, cam.height,
-                    margin_px=roi_margin_px, margin_frac=roi_margin_frac,
-                )
-                if roi is None:
-                    continue
+            for c, roi in rois.items():
                 a = np.ascontiguousarray(np.asarray(images[c])[roi.slices], dtype=np.float32)
                 per_cam[c] = _IntensityView(roi=roi, parts=[_centred(p) for p in self._parts(a)])
             self.views.append(per_cam)
