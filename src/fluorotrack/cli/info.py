@@ -70,6 +70,22 @@ def _bone_summary(trial: Any, name: str, spec: Any) -> dict[str, Any]:
         "initial_pose": spec.initial_pose is not None,
         "landmarks": 0 if spec.landmarks is None else int(spec.landmarks.shape[0]),
         "markers": _rel(spec.markers, trial.root),
+        "volume": _volume_summary(spec.volume, trial.root),
+    }
+
+
+def _volume_summary(path: Path | None, root: Path) -> dict[str, Any] | None:
+    """Return the volume's file, grid size and voxel size (header only), or None."""
+    if path is None:
+        return None
+    from fluorotrack.models.volume import read_volume_geometry
+
+    shape, affine = read_volume_geometry(path)
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    return {
+        "file": _rel(path, root),
+        "shape": list(shape),
+        "spacing_mm": [float(s) for s in spacing],
     }
 
 
@@ -125,6 +141,11 @@ def summarise(trial: Any, *, check_frames: bool = False) -> dict[str, Any]:
             )
         if bone["landmarks"] == 0:
             missing.append(f"[bones.{name}] landmarks: not given (no template prediction)")
+        if bone["volume"] is None:
+            missing.append(
+                f"[bones.{name}] volume: not given (the drr similarity uses this bone's "
+                "edges and path length instead)"
+            )
         if not bone["closed"]:
             missing.append(f"[bones.{name}] mesh: not closed (penetration depth unreliable)")
     return {
@@ -164,7 +185,9 @@ def _print(summary: dict[str, Any]) -> None:
         )
     console.print(cams)
     bones = Table(title="bones", title_justify="left")
-    for col in ("bone", "mesh", "faces", "closed", "frame file", "initial pose", "landmarks"):
+    columns = ("bone", "mesh", "faces", "closed", "frame file", "volume", "initial pose",
+               "landmarks")  # fmt: skip
+    for col in columns:
         bones.add_column(col)
     for bone in summary["bones"]:
         bones.add_row(
@@ -173,6 +196,7 @@ def _print(summary: dict[str, Any]) -> None:
             str(bone["faces"]),
             "yes" if bone["closed"] else "NO",
             escape(bone["frame_file"] or "-"),
+            _volume_text(bone["volume"]),
             "yes" if bone["initial_pose"] else "-",
             str(bone["landmarks"]),
         )
@@ -185,6 +209,13 @@ def _print(summary: dict[str, Any]) -> None:
             info(f"  - {escape(line)}")
     else:
         info("nothing missing")
+
+
+def _volume_text(volume: dict[str, Any] | None) -> str:
+    if volume is None:
+        return "-"
+    size = "x".join(str(n) for n in volume["shape"])
+    return escape(f"{volume['file']} ({size})")
 
 
 def run(args: argparse.Namespace) -> int:

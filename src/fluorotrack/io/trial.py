@@ -1,6 +1,7 @@
 """The trial format ``fluorotrack-trial/1``: a folder with a ``trial.toml``.
 
-A trial names its cameras (images + calibration), its bones (mesh, first pose, landmarks),
+A trial names its cameras (images + calibration), its bones (mesh, optional CT volume, first
+pose, landmarks),
 and optionally the true poses and the settings of later stages. Every path is relative to
 ``trial.toml``. :func:`load_trial` validates everything it can without decoding images and
 rejects each problem with one line: ``<trial.toml>: [<table>] <key>: <problem>``. The full
@@ -38,7 +39,9 @@ CAMERA_KEYS = ("images", "projection", "dlt", "mayacam", "trapezoid", "canny_low
 #: The keys that give a camera's calibration (exactly one per camera).
 CALIBRATION_KEYS = ("projection", "dlt", "mayacam")
 #: Allowed keys of a ``[bones.NAME]`` table.
-BONE_KEYS = ("mesh", "initial_pose", "landmarks", "markers")
+BONE_KEYS = ("mesh", "volume", "initial_pose", "landmarks", "markers")
+#: Volume file suffixes accepted for ``[bones.NAME] volume`` (NIfTI, NRRD, MetaImage).
+VOLUME_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
 #: Allowed keys of a ``dlt`` inline table.
 DLT_KEYS = ("file", "column")
 #: Largest deviation of ``R^T R`` from the identity accepted in ``initial_pose`` (the rotation
@@ -86,6 +89,9 @@ class BoneSpec:
         Model points used by template tracking, if given.
     markers : Path or None
         Frame-specification CSV of bead positions in model coordinates, if given.
+    volume : Path or None
+        The CT around the bone (NIfTI, NRRD or MHA, values in HU), absolute, if given; its
+        affine maps voxels to the mesh's model coordinates.
     """
 
     name: str
@@ -93,6 +99,7 @@ class BoneSpec:
     initial_pose: np.ndarray | None = None
     landmarks: np.ndarray | None = None
     markers: Path | None = None
+    volume: Path | None = None
 
 
 @dataclass(eq=False)
@@ -341,7 +348,39 @@ def _bone(ctx: _Context, name: str, doc: Any) -> BoneSpec:
             read_frame_spec(markers)
         except InputError as exc:
             raise ctx.error(f"[{table}] markers", str(exc)) from None
-    return BoneSpec(name=name, mesh=mesh, initial_pose=pose, landmarks=landmarks, markers=markers)
+    volume = _volume(ctx, table, doc["volume"], mesh) if "volume" in doc else None
+    return BoneSpec(
+        name=name,
+        mesh=mesh,
+        initial_pose=pose,
+        landmarks=landmarks,
+        markers=markers,
+        volume=volume,
+    )
+
+
+def _volume(ctx: _Context, table: str, value: Any, mesh: Path) -> Path:
+    """Check a bone's volume from its header: 3-D, regular affine, overlapping the mesh."""
+    from fluorotrack.io.meshes import read_mesh
+    from fluorotrack.models.volume import read_volume_geometry, world_bounds
+
+    where = f"[{table}] volume"
+    path = ctx.file(where, value)
+    if not path.name.lower().endswith(VOLUME_SUFFIXES):
+        raise ctx.error(where, f"{value}: unsupported volume format (NIfTI, NRRD or MHA)")
+    try:
+        shape, affine = read_volume_geometry(path)
+        vertices, _ = read_mesh(mesh)
+    except InputError as exc:
+        raise ctx.error(where, str(exc)) from None
+    lo, hi = world_bounds(shape, affine)
+    if np.any(vertices.max(axis=0) < lo) or np.any(vertices.min(axis=0) > hi):
+        raise ctx.error(
+            where,
+            f"{value}: does not overlap the mesh {mesh.name} (the volume's affine must map "
+            "voxels to the mesh's model coordinates)",
+        )
+    return path
 
 
 def _check_poses_header(ctx: _Context, path: Path) -> None:
@@ -386,7 +425,8 @@ def load_trial(path: str | os.PathLike[str]) -> Trial:
         ``format``, unknown keys, missing files, wrong shapes (projection not 3x4,
         initial_pose not a rigid 4x4, landmarks not N x 3), fewer than two cameras, more than
         one calibration key per camera, cameras whose frame counts differ, frames whose size
-        differs from the size a MayaCam file states, no bones.
+        differs from the size a MayaCam file states, no bones, a bone volume that is missing,
+        not 3-D, has a singular affine or does not overlap its mesh.
     """
     path = _trial_path(path)
     ctx = _Context(path)

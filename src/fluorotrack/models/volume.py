@@ -187,3 +187,137 @@ def world_to_index(volume: Volume, xyz: np.ndarray) -> np.ndarray:
     xyz = np.asarray(xyz, dtype=np.float64)
     inv = np.linalg.inv(volume.affine)
     return xyz @ inv[:3, :3].T + inv[:3, 3]
+
+
+#: NIfTI suffixes: their stored affine is RAS, which ITK turns into LPS on reading.
+NIFTI_SUFFIXES = (".nii", ".nii.gz")
+
+
+def stored_frame(path: str | Path) -> np.ndarray:
+    """Return the 4x4 map from ITK's (LPS) world to the coordinates a file's affine states.
+
+    A bone volume's affine maps voxels to the mesh's coordinates *as written in the file*:
+    for NIfTI that is the stored ``sform``/``qform`` (which ITK reads as RAS and converts to
+    LPS by negating x and y, so this map negates them back); for NRRD and MetaImage the
+    stored origin and directions are ITK's own, so it is the identity.
+
+    Parameters
+    ----------
+    path : str or Path
+        The volume file (only its suffix is used).
+
+    Returns
+    -------
+    (4, 4) array of float
+    """
+    if Path(path).name.lower().endswith(NIFTI_SUFFIXES):
+        return np.diag([-1.0, -1.0, 1.0, 1.0])
+    return np.eye(4)
+
+
+def read_bone_volume(path: str | Path) -> Volume:
+    """Read a bone's CT volume with the affine as the file states it (:func:`stored_frame`).
+
+    Parameters
+    ----------
+    path : str or Path
+        A NIfTI, NRRD or MHA file in HU.
+
+    Returns
+    -------
+    Volume
+        Whose ``affine`` maps voxel indices to the bone mesh's coordinates.
+    """
+    volume = read_volume(path)
+    return Volume(data=volume.data, affine=stored_frame(path) @ volume.affine)
+
+
+def write_bone_volume(path: str | Path, volume: Volume) -> Path:
+    """Write a bone's CT volume so that :func:`read_bone_volume` gives it back.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file (``.nii.gz``, ``.nrrd``, ``.mha``; folders are created).
+    volume : Volume
+        Values in HU, ``affine`` mapping voxels to the mesh's coordinates.
+
+    Returns
+    -------
+    Path
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    itk = Volume(data=volume.data, affine=np.linalg.inv(stored_frame(path)) @ volume.affine)
+    sitk.WriteImage(volume_to_sitk(itk), str(path), True)
+    return path
+
+
+def read_volume_geometry(path: str | Path) -> tuple[tuple[int, ...], np.ndarray]:
+    """Read a bone volume file's grid size and affine (as the file states it) from its header.
+
+    Parameters
+    ----------
+    path : str or Path
+        A NIfTI, NRRD or MHA/MHD file (anything SimpleITK reads).
+
+    Returns
+    -------
+    shape : tuple of int
+        The grid size, one entry per image dimension.
+    affine : (4, 4) array of float
+        Index-to-mesh-coordinates affine as the file states it (:func:`stored_frame`).
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, not a 3-D scalar image, a singular affine.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    reader = sitk.ImageFileReader()
+    reader.SetFileName(str(path))
+    try:
+        reader.ReadImageInformation()
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()
+        detail = first[-1] if first else "unreadable"
+        raise InputError(f"{path}: cannot read as a volume ({detail})") from exc
+    shape = tuple(int(n) for n in reader.GetSize())
+    if reader.GetDimension() != 3 or min(shape) < 1:
+        raise InputError(f"{path}: not a 3-D volume (size {'x'.join(map(str, shape))})")
+    if reader.GetNumberOfComponents() != 1:
+        raise InputError(f"{path}: not a scalar volume ({reader.GetNumberOfComponents()} values)")
+    affine = stored_frame(path) @ affine_from_geometry(
+        np.array(reader.GetSpacing()),
+        np.array(reader.GetOrigin()),
+        np.array(reader.GetDirection()).reshape(3, 3),
+    )
+    linear = affine[:3, :3]
+    scale = float(np.abs(linear).max())
+    degenerate = scale == 0 or abs(np.linalg.det(linear)) < 1e-9 * scale**3
+    if not np.all(np.isfinite(affine)) or degenerate:
+        raise InputError(f"{path}: singular affine (spacing or direction degenerate)")
+    return shape, affine
+
+
+def world_bounds(shape: tuple[int, ...], affine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the world-axis bounding box ``(lo, hi)`` of a grid's voxel boxes, mm.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        Grid size (I, J, K).
+    affine : (4, 4) array of float
+        Index-to-world affine (voxel centres at integer indices).
+
+    Returns
+    -------
+    lo, hi : (3,) arrays of float
+    """
+    n = np.asarray(shape[:3], dtype=np.float64)
+    corners = np.array([[a, b, c] for a in (0, 1) for b in (0, 1) for c in (0, 1)], float)
+    ijk = corners * n - 0.5
+    xyz = ijk @ np.asarray(affine)[:3, :3].T + np.asarray(affine)[:3, 3]
+    return xyz.min(axis=0), xyz.max(axis=0)
