@@ -14,8 +14,8 @@ import pytest
 
 from fluorotrack.data import CTPaths, cache_dir, fetch_ct
 from fluorotrack.errors import DataFetchError
-from fluorotrack.models.demo import DEMO_VERSION
-from fluorotrack.models.demo import demo_meshes as build_demo_meshes
+from fluorotrack.pipeline.meshes import DEMO_VERSION
+from fluorotrack.pipeline.meshes import demo_meshes as build_demo_meshes
 
 
 @pytest.fixture(scope="session")

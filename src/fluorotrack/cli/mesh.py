@@ -165,9 +165,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``mesh``."""
     from fluorotrack.io.meshes import read_mesh
     from fluorotrack.models.anatomy import VERTEBRA_REFERENCE_LPS
-    from fluorotrack.models.demo import build_bone_model, demo_results, render_meshes_png
     from fluorotrack.models.segmentation import mask_from_label, mask_from_threshold
     from fluorotrack.models.volume import read_volume, world_to_index
+    from fluorotrack.pipeline.meshes import build_bone_model, demo_results, render_meshes_png
 
     if args.faces < 100:
         raise InputError(f"--faces: must be at least 100, got {args.faces}")

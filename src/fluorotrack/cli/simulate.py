@@ -60,7 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from fluorotrack.simulate.trial import SimulationOptions, n_steps, simulate, with_overrides
+    from fluorotrack.pipeline.simulate import simulate_trial
+    from fluorotrack.simulate.trial import SimulationOptions, n_steps, with_overrides
 
     if args.frames is not None and args.frames < 1:
         raise InputError(f"--frames: need at least 1, got {args.frames}")
@@ -86,13 +87,10 @@ def run(args: argparse.Namespace) -> int:
         overrides["meshes"] = str(args.meshes)
     options = with_overrides(SimulationOptions(preset=args.preset), **overrides)
     with progress(f"simulate {args.preset}", n_steps(options), unit="images") as advance:
-        summary = simulate(args.output, options, progress=advance)
-    short = {k: summary[k] for k in ("preset", "output", "frames", "bones", "max_penetration_mm",
-                                     "seconds_per_frame", "calibration", "fov", "seed")
-             if k in summary}
-    short["seconds_total"] = summary["seconds"]["total"]
+        result = simulate_trial(args.output, options, progress=advance)
+    summary = result.summary
     if args.json:
-        emit_json(short)
+        emit_json(result.to_json())
     else:
         info(f"wrote {summary['output']}: preset {summary['preset']}, "
              f"{summary.get('frames', 0)} frames, max interpenetration "

@@ -26,7 +26,7 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -85,8 +85,9 @@ class SimulationOptions:
     formation : FormationSettings
     motion : MotionSettings
     meshes : str, optional
-        Folder with ``<bone>.stl`` meshes in CT mm (default: the Bone models pipeline's
-        demo meshes, cached).
+        Folder with ``<bone>.stl`` meshes in CT mm (default: the ``mesh_paths`` given to
+        :func:`simulate`; :func:`fluorotrack.pipeline.simulate.simulate_trial` gives the demo
+        meshes, cached).
     """
 
     preset: str = "spine4-static"
@@ -349,7 +350,8 @@ def write_preview(path: Path, frames: dict[str, np.ndarray], bones: dict[str, Bo
     return path
 
 
-def _load_meshes(names: tuple[str, ...], meshes: str | None) -> dict[str, Path]:
+def _load_meshes(names: tuple[str, ...], meshes: str | None,
+                 mesh_paths: Mapping[str, Path] | None) -> dict[str, Path]:
     if meshes is not None:
         folder = Path(meshes)
         out = {n: folder / f"{n}.stl" for n in names}
@@ -357,13 +359,13 @@ def _load_meshes(names: tuple[str, ...], meshes: str | None) -> dict[str, Path]:
             if not p.is_file():
                 raise InputError(f"{p}: mesh of bone {n} not found")
         return out
-    from fluorotrack.models.demo import demo_meshes
-
-    paths = demo_meshes(cache_dir() / "simulate" / "meshes")
-    missing = [n for n in names if n not in paths]
+    if mesh_paths is None:
+        raise InputError("meshes: no folder of <bone>.stl given (SimulationOptions.meshes); "
+                         "fluorotrack.pipeline.simulate_trial uses the demo meshes")
+    missing = [n for n in names if n not in mesh_paths]
     if missing:
         raise InputError(f"demo meshes: no mesh for {', '.join(missing)}")
-    return {n: Path(paths[n]) for n in names}
+    return {n: Path(mesh_paths[n]) for n in names}
 
 
 def _write_frame_spec(path: Path, points: np.ndarray, names: list[str]) -> None:
@@ -469,6 +471,7 @@ def simulate(
     options: SimulationOptions,
     *,
     progress: Callable[[int], None] | None = None,
+    mesh_paths: Mapping[str, Path] | None = None,
 ) -> dict:
     """Render a simulated trial into ``out_dir``; return the summary (also in simulation.json).
 
@@ -479,6 +482,8 @@ def simulate(
     options : SimulationOptions
     progress : callable, optional
         Called with ``1`` after each frame and each calibration placement.
+    mesh_paths : mapping of str to Path, optional
+        Bone name -> mesh file, used when ``options.meshes`` is None.
 
     Returns
     -------
@@ -538,7 +543,8 @@ def simulate(
 
     if not calibration_only:
         summary.update(_simulate_frames(out, options, preset, scene, rays, cameras, background,
-                                        windows, n_frames, rng_noise, rng_init, progress))
+                                        windows, n_frames, rng_noise, rng_init, progress,
+                                        mesh_paths))
     if options.calibration or calibration_only:
         t0 = time.perf_counter()
         summary["calibration"] = write_calibration(
@@ -557,10 +563,11 @@ def _simulate_frames(
     rays: dict[str, RayGeometry], cameras: dict, background: dict[str, np.ndarray],
     windows: dict[str, tuple[float, float]], n_frames: int, rng_noise: np.random.Generator,
     rng_init: np.random.Generator, progress: Callable[[int], None] | None,
+    mesh_paths: Mapping[str, Path] | None = None,
 ) -> dict:
     names = preset.moving
     tf_rest = scene.tf_world_ct
-    mesh_src = _load_meshes(names, options.meshes)
+    mesh_src = _load_meshes(names, options.meshes, mesh_paths)
     mesh_dir = out / "meshes"
     mesh_dir.mkdir(parents=True, exist_ok=True)
     bones: dict[str, BoneModel] = {}

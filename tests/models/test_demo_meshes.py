@@ -6,9 +6,9 @@ import pytest
 from fluorotrack.data import VERTEBRAE
 from fluorotrack.io.meshes import frame_file_for, load_bone_model, read_frame_file
 from fluorotrack.models.anatomy import VERTEBRA_REFERENCE_LPS
-from fluorotrack.models.demo import MANIFEST_NAME, demo_results
 from fluorotrack.models.meshing import check_mesh, mesh_quality
 from fluorotrack.models.volume import read_volume
+from fluorotrack.pipeline.meshes import MANIFEST_NAME, demo_results
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""Bone models written to disk, and the demo vertebrae of the real CT.
+"""Bone models written to disk, and the demo vertebrae of the real CT (pipeline layer).
 
 :func:`build_bone_model` runs the whole pipeline for one bone mask -- mesh
 (:func:`~fluorotrack.models.meshing.mesh_from_mask`), quality
@@ -15,7 +15,6 @@ there.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -169,12 +168,14 @@ def build_bone_model(
 
 
 def _code_hash() -> str:
-    """Short hash of the sources that shape the demo meshes (so stale caches rebuild)."""
-    here = Path(__file__).resolve().parent
-    digest = hashlib.sha256()
-    for name in ("volume.py", "segmentation.py", "meshing.py", "anatomy.py", "demo.py"):
-        digest.update((here / name).read_bytes())
-    return digest.hexdigest()[:16]
+    """Short hash of the sources that shape the demo meshes (so stale caches rebuild).
+
+    This module and every ``fluorotrack`` module it imports (volume reading, segmentation,
+    meshing, anatomical frames, mesh files), through :func:`fluorotrack.io._files.source_hash`.
+    """
+    from fluorotrack.io._files import source_hash
+
+    return source_hash(__name__)
 
 
 def _manifest_key(target_faces: int, fmt: str) -> dict[str, Any]:
