@@ -5,6 +5,10 @@ Usage::
     fluorotrack mesh CT --labels LABELMAP --bone L1=31 --bone L2=vertebrae_L2 -o DIR
     fluorotrack mesh CT --threshold 250 --seed calcaneus=12.5,-40,88 -o DIR
     fluorotrack mesh --demo -o DIR          # T11, T12, L1, L2 of the real CT
+    fluorotrack mesh rad.tif --spacing 0.396,0.396,0.625 --threshold 200 --seed 15,20,-40 -o D
+
+A TIFF stack (an Autoscoper partial volume) is read in Autoscoper's volume coordinates and
+needs ``--spacing``: a TIFF's resolution tags are a print size, never a voxel size.
 
 Writes ``DIR/<bone>.stl`` (or ``--format ply|obj``) in the CT's world mm, the frame file
 ``DIR/<bone>.frame.json`` (principal axes of inertia, or ``--landmarks``), and a picture of
@@ -69,6 +73,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "or vertebra (x anterior, y left, z cranial in an LPS CT)")
     parser.add_argument("--landmarks", type=Path, metavar="JSON",
                         help="named landmarks per bone (world mm) and their recipe")
+    parser.add_argument("--spacing", metavar="SX,SY,SZ",
+                        help="voxel size in mm of a TIFF-stack CT (columns, rows, pages); "
+                        "required for one, as a TIFF holds no voxel size")
+
+
+def _parse_spacing(text: str | None) -> tuple[float, float, float] | None:
+    if text is None:
+        return None
+    from fluorotrack.models.tiff_volume import check_spacing
+
+    try:
+        values = [float(c) for c in text.split(",")]
+    except ValueError:
+        raise InputError(f"--spacing {text}: expected SX,SY,SZ in mm") from None
+    return check_spacing(values, f"--spacing {text}")
 
 
 def _parse_bones(items: list[str], structures: Path | None) -> dict[str, int]:
@@ -185,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("CT: give a CT volume, or --demo")
         if not args.ct.exists():
             raise InputError(f"{args.ct}: no such file or folder")
+        spacing = _parse_spacing(args.spacing)
         if (args.labels is None) == (args.threshold is None):
             raise InputError("mesh: give either --labels with --bone, or --threshold with --seed")
         jobs: list[tuple[str, Any]] = []
@@ -193,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
             bones = _parse_bones(args.bone, structures)
             if not bones:
                 raise InputError("--labels: give at least one --bone NAME=LABEL")
-            labels = read_volume(args.labels)
+            labels = read_volume(args.labels, spacing=spacing)
             affine = labels.affine
             for name, label in bones.items():  # fail before any work is done
                 if not np.any(labels.data == label):
@@ -205,7 +225,7 @@ def run(args: argparse.Namespace) -> int:
             seeds = _parse_seeds(args.seed)
             if not seeds:
                 raise InputError("--threshold: give at least one --seed [NAME=]X,Y,Z")
-            ct = read_volume(args.ct)
+            ct = read_volume(args.ct, spacing=spacing)
             affine = ct.affine
             for name, seed in seeds.items():
                 ijk = np.rint(world_to_index(ct, seed))

@@ -110,14 +110,21 @@ def volume_to_sitk(volume: Volume) -> sitk.Image:
     return image
 
 
-def read_volume(path: str | Path) -> Volume:
+def read_volume(
+    path: str | Path, *, spacing: tuple[float, float, float] | None = None
+) -> Volume:
     """Read a CT (or label map) with its world geometry.
 
     Parameters
     ----------
     path : str or Path
-        A NIfTI (``.nii``, ``.nii.gz``), NRRD, MHA/MHD or other file SimpleITK reads, or a
-        folder holding one DICOM series.
+        A NIfTI (``.nii``, ``.nii.gz``), NRRD, MHA/MHD or other file SimpleITK reads, a
+        folder holding one DICOM series, or a multi-page TIFF (an Autoscoper partial volume,
+        read by :func:`fluorotrack.models.tiff_volume.read_tiff_volume` in Autoscoper's
+        volume coordinates).
+    spacing : (3,) floats, optional
+        Voxel size (mm) of a TIFF stack, required for one (a TIFF's resolution tags are
+        never used); an error for other formats, which carry their own.
 
     Returns
     -------
@@ -126,11 +133,18 @@ def read_volume(path: str | Path) -> Volume:
     Raises
     ------
     InputError
-        Missing or unreadable file, a folder without a DICOM series, a non-3D image.
+        Missing or unreadable file, a folder without a DICOM series, a non-3D image, a TIFF
+        without ``spacing``, a spacing for a format that has its own.
     """
+    from fluorotrack.models.tiff_volume import TIFF_SUFFIXES, read_tiff_volume
+
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
+    if path.suffix.lower() in TIFF_SUFFIXES:
+        return read_tiff_volume(path, spacing)
+    if spacing is not None:
+        raise InputError(f"{path}: has its own voxel size; a spacing is only for TIFF stacks")
     try:
         if path.is_dir():
             reader = sitk.ImageSeriesReader()
