@@ -19,6 +19,19 @@ from fluorotrack.pipeline.meshes import demo_meshes as build_demo_meshes
 
 
 @pytest.fixture(scope="session")
+def volume_checks():
+    """The helpers of ``tests/bone_volume_checks.py`` (nibabel sampling of bone volumes)."""
+    import importlib.util
+
+    # --import-mode=importlib: the tests folder is not on sys.path, so load it by path.
+    path = Path(__file__).with_name("bone_volume_checks.py")
+    spec = importlib.util.spec_from_file_location("bone_volume_checks", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="session")
 def real_ct() -> CTPaths:
     """The real CT (``ct``, ``mask``, ``structures`` paths), fetched and verified once."""
     try:

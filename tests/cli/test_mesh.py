@@ -7,6 +7,7 @@ import SimpleITK as sitk
 from fluorotrack.cli import main
 from fluorotrack.io.meshes import load_bone_model, read_frame_file
 from fluorotrack.models.meshing import check_mesh
+from fluorotrack.models.volume import read_bone_volume, read_volume
 
 
 def run(capsys, *argv):
@@ -62,6 +63,47 @@ def test_mesh_from_labels(capsys, tmp_path, phantom):
     assert "mean dist" in err and "A" in err
 
 
+def test_mesh_writes_bone_volumes_on_the_mesh(capsys, tmp_path, phantom, volume_checks):
+    """Each bone's CT volume lies beside its mesh, the mesh on the bone's boundary in it."""
+    ct, labels, _ = phantom
+    out = tmp_path / "vol"
+    code, summary, err = run(capsys, ct, "--labels", labels, "--bone", "A=3", "--bone", "B=4",
+                             "--faces", "1500", "-o", out)
+    assert code == 0, err
+    source = read_volume(ct)
+    for bone in summary["bones"]:
+        path = out / f"{bone['name']}.nii.gz"
+        assert bone["volume"] == str(path)
+        vol = read_bone_volume(path)
+        # the plain CT: every voxel equals the source's at the same position
+        offset = np.linalg.solve(source.affine, vol.affine)
+        np.testing.assert_allclose(offset[:3, :3], np.eye(3), atol=1e-6)
+        i, j, k = np.rint(offset[:3, 3]).astype(int)
+        ni, nj, nk = vol.shape
+        np.testing.assert_array_equal(vol.data, source.data[i:i + ni, j:j + nj, k:k + nk])
+        inside, outside = volume_checks.boundary_contrast(path, out / f"{bone['name']}.stl", 1.0)
+        assert np.isfinite(inside).all() and np.isfinite(outside).all()
+        assert np.mean(inside > 400) > 0.95 and np.mean(outside < 400) > 0.95
+        # control: a mesh 2 mm off loses the boundary on many vertices
+        inside, outside = volume_checks.boundary_contrast(
+            path, out / f"{bone['name']}.stl", 1.0, shift_mm=(2.0, 0.0, 0.0))
+        assert np.mean((inside > 400) & (outside < 400)) < 0.8
+
+
+def test_mesh_no_volume_and_threshold_volume(capsys, tmp_path, phantom):
+    ct, labels, centres = phantom
+    out = tmp_path / "novol"
+    code, summary, err = run(capsys, ct, "--labels", labels, "--bone", "A=3", "--faces", "1000",
+                             "--no-volume", "-o", out)
+    assert code == 0, err
+    assert summary["bones"][0]["volume"] is None and not (out / "A.nii.gz").exists()
+    seed = ",".join(f"{c:g}" for c in centres[0])
+    code, summary, err = run(capsys, ct, "--threshold", "400", "--seed", f"A={seed}",
+                             "--faces", "1000", "-o", out)
+    assert code == 0, err
+    assert (out / "A.nii.gz").is_file()
+
+
 def test_mesh_from_threshold_ply_and_landmarks(capsys, tmp_path, phantom):
     ct, _, centres = phantom
     seed = ",".join(f"{c:g}" for c in centres[1])
@@ -98,11 +140,13 @@ def test_mesh_from_threshold_ply_and_landmarks(capsys, tmp_path, phantom):
         (["--demo", "{ct}", "-o", "x"], "--demo: takes no CT"),
         (["{ct}", "--labels", "{lab}", "--bone", "A=3", "--faces", "5", "-o", "x"], "--faces"),
         (["missing.nii", "--labels", "{lab}", "--bone", "A=3", "-o", "x"], "missing.nii: no such"),
+        (["{other}", "--labels", "{lab}", "--bone", "A=3", "-o", "x"], "not on the grid of the CT"),
     ],
 )
 def test_mesh_errors(capsys, tmp_path, phantom, argv, message):
     ct, lab, _ = phantom
-    argv = [a.format(ct=ct, lab=lab) for a in argv]
+    other = _write(tmp_path / "other.nii.gz", np.zeros((20, 20, 10), np.int16))
+    argv = [a.format(ct=ct, lab=lab, other=other) for a in argv]
     argv = [str(tmp_path / a) if a in ("x", "missing.nii") else a for a in argv]
     code = main(["mesh", *argv])
     err = capsys.readouterr().err

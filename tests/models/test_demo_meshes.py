@@ -7,7 +7,7 @@ from fluorotrack.data import VERTEBRAE
 from fluorotrack.io.meshes import frame_file_for, load_bone_model, read_frame_file
 from fluorotrack.models.anatomy import VERTEBRA_REFERENCE_LPS
 from fluorotrack.models.meshing import check_mesh, mesh_quality
-from fluorotrack.models.volume import read_volume
+from fluorotrack.models.volume import read_bone_volume, read_volume
 from fluorotrack.pipeline.meshes import MANIFEST_NAME, demo_results
 
 pytestmark = pytest.mark.slow
@@ -66,3 +66,24 @@ def test_demo_cache_is_reused(demo_meshes_dir):
     doc = json.loads(manifest.read_text())
     assert [b["name"] for b in doc["bones"]] == list(VERTEBRAE)
     assert results["L1"].quality["watertight"]
+
+
+def test_demo_bone_volumes_hold_the_plain_ct_around_each_mesh(demo_meshes, real_ct,
+                                                              volume_checks):
+    """The CT volume beside each mesh: the plain CT's HU, the mesh on the bone's boundary."""
+    ct = read_volume(real_ct.ct)
+    for name, mesh in demo_meshes.items():
+        path = mesh.with_name(f"{name}.nii.gz")
+        vol = read_bone_volume(path)
+        assert np.allclose(vol.spacing, ct.spacing)
+        start = np.rint(np.linalg.solve(ct.affine, vol.affine)[:3, 3]).astype(int)
+        crop = ct.data[tuple(slice(s, s + n) for s, n in zip(start, vol.shape, strict=True))]
+        np.testing.assert_array_equal(vol.data, crop)
+        inside, outside = volume_checks.boundary_contrast(path, mesh, 1.0)
+        contrast = inside - outside
+        # NaN only where L2's mesh is capped at the CT's last slice (outside its voxels)
+        assert np.mean(np.isfinite(contrast)) > (0.97 if name == "L2" else 1.0 - 1e-9)
+        assert np.nanmedian(contrast) > 200.0 and np.nanmean(contrast > 50.0) > 0.85
+        # control: 2 mm off sideways, the boundary is lost on many vertices
+        shifted = volume_checks.boundary_contrast(path, mesh, 1.0, shift_mm=(2.0, 0.0, 0.0))
+        assert np.nanmedian(shifted[0] - shifted[1]) < 0.6 * np.nanmedian(contrast)

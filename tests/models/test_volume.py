@@ -8,11 +8,14 @@ from scipy.spatial.transform import Rotation
 from fluorotrack.errors import InputError
 from fluorotrack.models.volume import (
     Volume,
+    crop_to_mask,
     index_to_world,
+    read_bone_volume,
     read_volume,
     volume_from_sitk,
     volume_to_sitk,
     world_to_index,
+    write_bone_volume,
 )
 
 SPACING = (0.8, 1.1, 2.5)
@@ -157,3 +160,24 @@ def test_real_ct_geometry(real_ct):
     np.testing.assert_allclose(reader.GetSpacing(), mask.spacing)
     np.testing.assert_allclose(reader.GetOrigin(), mask.origin)
     np.testing.assert_allclose(np.reshape(reader.GetDirection(), (3, 3)), mask.direction)
+
+
+def test_crop_to_mask_keeps_world_positions_and_writes(tmp_path):
+    image, _ = _image(OBLIQUE, shape=(12, 10, 8))
+    vol = volume_from_sitk(image)
+    mask = np.zeros(vol.shape, bool)
+    mask[5:7, 4, 3:5] = True
+    crop = crop_to_mask(vol, mask, margin_mm=1.0)
+    step = np.ceil(1.0 / vol.spacing).astype(int)
+    assert crop.shape == tuple(int(x) for x in np.array([2, 1, 2]) + 2 * step)
+    for ijk in np.ndindex(*crop.shape):
+        world = index_to_world(crop, np.array(ijk, float))
+        src = np.rint(world_to_index(vol, world)).astype(int)
+        assert crop.data[ijk] == vol.data[tuple(src)]
+    back = read_bone_volume(write_bone_volume(tmp_path / "crop.nii.gz", crop))
+    np.testing.assert_allclose(back.affine, crop.affine, atol=1e-5)
+    np.testing.assert_array_equal(back.data, crop.data)
+    with pytest.raises(InputError, match="mask is empty"):
+        crop_to_mask(vol, np.zeros(vol.shape, bool))
+    with pytest.raises(InputError, match="not the volume's"):
+        crop_to_mask(vol, np.zeros((3, 3, 3), bool))

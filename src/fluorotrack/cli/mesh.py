@@ -16,6 +16,11 @@ the meshes ``DIR/meshes.png`` (two views). Prints per bone: faces, volume, the r
 label's voxel volume, the mean distance to the label boundary, and whether the mesh is
 watertight.
 
+Beside each mesh it writes the bone's CT volume ``DIR/<bone>.nii.gz`` (unless
+``--no-volume``): the CT's own voxels and HU, cropped to the bone's voxels plus 10 mm, with a
+geometry that maps them to the mesh's coordinates (what a trial's ``bones.NAME.volume``
+names).
+
 The landmarks file (``--landmarks``) is JSON::
 
     {"L1": {"recipe": "vertebra",
@@ -73,6 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "or vertebra (x anterior, y left, z cranial in an LPS CT)")
     parser.add_argument("--landmarks", type=Path, metavar="JSON",
                         help="named landmarks per bone (world mm) and their recipe")
+    parser.add_argument("--no-volume", action="store_true",
+                        help="do not write the bone's CT volume <bone>.nii.gz beside its mesh")
     parser.add_argument("--spacing", metavar="SX,SY,SZ",
                         help="voxel size in mm of a TIFF-stack CT (columns, rows, pages); "
                         "required for one, as a TIFF holds no voxel size")
@@ -186,7 +193,13 @@ def run(args: argparse.Namespace) -> int:
     from fluorotrack.models.anatomy import VERTEBRA_REFERENCE_LPS
     from fluorotrack.models.segmentation import mask_from_label, mask_from_threshold
     from fluorotrack.models.volume import read_volume, world_to_index
-    from fluorotrack.pipeline.meshes import build_bone_model, demo_results, render_meshes_png
+    from fluorotrack.pipeline.meshes import (
+        bone_volume_path,
+        build_bone_model,
+        demo_results,
+        render_meshes_png,
+        write_volume_beside_mesh,
+    )
 
     if args.faces < 100:
         raise InputError(f"--faces: must be at least 100, got {args.faces}")
@@ -197,7 +210,8 @@ def run(args: argparse.Namespace) -> int:
         if args.ct is not None or args.labels or args.threshold is not None or args.landmarks:
             raise InputError("--demo: takes no CT, --labels, --threshold or --landmarks")
         info(f"meshing T11, T12, L1, L2 of the real CT into {out_dir}")
-        results = demo_results(out_dir, target_faces=args.faces, fmt=args.fmt, quiet=False)
+        results = demo_results(out_dir, target_faces=args.faces, fmt=args.fmt, quiet=False,
+                               volumes=not args.no_volume)
         title = "fluorotrack demo vertebrae (diffdrr 0.6.1 chest CT)"
     else:
         if args.ct is None:
@@ -215,12 +229,20 @@ def run(args: argparse.Namespace) -> int:
                 raise InputError("--labels: give at least one --bone NAME=LABEL")
             labels = read_volume(args.labels, spacing=spacing)
             affine = labels.affine
+            ct = None
+            if not args.no_volume:
+                ct = read_volume(args.ct, spacing=spacing)
+                if ct.shape != labels.shape or not np.allclose(ct.affine, affine, atol=1e-3):
+                    raise InputError(f"{args.labels}: not on the grid of the CT {args.ct} "
+                                     "(shape or geometry differ); the bone volumes need both "
+                                     "on one grid (or --no-volume)")
             for name, label in bones.items():  # fail before any work is done
                 if not np.any(labels.data == label):
                     raise InputError(f"{args.labels}: label {label} of bone {name} is not in "
                                      "the label map")
             for name, label in bones.items():
                 jobs.append((name, lambda label=label: mask_from_label(labels, label)))
+            volume_ct = ct
         else:
             seeds = _parse_seeds(args.seed)
             if not seeds:
@@ -235,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
             for name, seed in seeds.items():
                 jobs.append((name, lambda seed=seed: mask_from_threshold(
                     ct, args.threshold, seed, upper=args.upper)))
+            volume_ct = None if args.no_volume else ct
         unknown = set(landmarks) - {name for name, _ in jobs}
         if unknown:
             raise InputError(f"{args.landmarks}: landmarks for unknown bone(s) "
@@ -243,8 +266,9 @@ def run(args: argparse.Namespace) -> int:
         with progress("meshing", len(jobs), unit="bones") as advance:
             for name, make_mask in jobs:
                 lm = landmarks.get(name)
+                mask = make_mask()
                 results[name] = build_bone_model(
-                    make_mask(),
+                    mask,
                     affine,
                     name,
                     out_dir,
@@ -255,6 +279,8 @@ def run(args: argparse.Namespace) -> int:
                     recipe=None if lm is None else lm["recipe"],
                     provenance={"source": str(args.labels or args.ct)},
                 )
+                if volume_ct is not None:
+                    write_volume_beside_mesh(volume_ct, mask, results[name].mesh_path)
                 advance()
         title = f"bone models of {args.ct.name}"
     png = render_meshes_png(
@@ -263,11 +289,15 @@ def run(args: argparse.Namespace) -> int:
         title=title,
     )
     _report(results)
-    info(f"wrote {len(results)} meshes, frame files and {png}")
+    volumes = {name: bone_volume_path(res.mesh_path) for name, res in results.items()}
+    volumes = {name: path for name, path in volumes.items()
+               if not args.no_volume and path.is_file()}
+    info(f"wrote {len(results)} meshes, frame files, {len(volumes)} bone volumes and {png}")
     if args.json:
         emit_json({
             "output": str(out_dir),
             "png": str(png),
-            "bones": [res.to_json() for res in results.values()],
+            "bones": [{**res.to_json(), "volume": str(volumes[name]) if name in volumes else None}
+                      for name, res in results.items()],
         })
     return 0

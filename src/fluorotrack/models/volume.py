@@ -335,3 +335,57 @@ def world_bounds(shape: tuple[int, ...], affine: np.ndarray) -> tuple[np.ndarray
     ijk = corners * n - 0.5
     xyz = ijk @ np.asarray(affine)[:3, :3].T + np.asarray(affine)[:3, 3]
     return xyz.min(axis=0), xyz.max(axis=0)
+
+
+#: Tissue kept around a bone's voxels in the bone volumes written beside meshes and into
+#: simulated trials, mm (neighbours and soft tissue inside it stay).
+BONE_VOLUME_MARGIN_MM = 10.0
+#: The name of a bone's volume beside its mesh (``<mesh folder>/<bone>.nii.gz``).
+BONE_VOLUME_SUFFIX = ".nii.gz"
+
+
+def crop_to_mask(volume: Volume, mask: np.ndarray, margin_mm: float = BONE_VOLUME_MARGIN_MM
+                 ) -> Volume:
+    """Return the part of ``volume`` around the voxels of ``mask``, on the same voxel grid.
+
+    Parameters
+    ----------
+    volume : Volume
+        The CT (any values; they are copied unchanged).
+    mask : (I, J, K) array of bool
+        The bone's voxels, on ``volume``'s grid.
+    margin_mm : float
+        Kept beyond the mask's bounding box along each index axis, mm (clipped at the
+        volume's edge).
+
+    Returns
+    -------
+    Volume
+        The box's voxels, with an affine that maps them to the same world positions as in
+        ``volume`` (so a mesh made from ``mask`` lies on the bone in it). Integer-valued
+        data within int16 (a CT in HU) is returned as int16.
+
+    Raises
+    ------
+    InputError
+        ``mask`` is empty or not on the volume's grid.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != volume.shape:
+        raise InputError(f"volume crop: mask shape {mask.shape} is not the volume's "
+                         f"{volume.shape}")
+    idx = np.nonzero(mask)
+    if not idx[0].size:
+        raise InputError("volume crop: the mask is empty")
+    pad = np.ceil(float(margin_mm) / volume.spacing).astype(int)
+    lo = [max(int(ix.min()) - p, 0) for ix, p in zip(idx, pad, strict=True)]
+    hi = [min(int(ix.max()) + p + 1, n) for ix, p, n in zip(idx, pad, volume.shape, strict=True)]
+    shift = np.eye(4)
+    shift[:3, 3] = lo
+    data = np.ascontiguousarray(volume.data[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]])
+    small = np.iinfo(np.int16)
+    if (data.dtype.kind == "f" and data.size and np.all(np.isfinite(data))
+            and np.array_equal(data, np.rint(data))
+            and data.min() >= small.min and data.max() <= small.max):
+        data = data.astype(np.int16)
+    return Volume(data=data, affine=volume.affine @ shift)

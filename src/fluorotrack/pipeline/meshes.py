@@ -5,7 +5,10 @@
 (:func:`~fluorotrack.models.meshing.mesh_quality`), anatomical frame
 (:mod:`fluorotrack.models.anatomy`) -- and writes ``<out>/<name>.<fmt>`` plus
 ``<out>/<name>.frame.json``. :func:`demo_meshes` does it for T11, T12, L1 and L2 of the real
-CT (:func:`fluorotrack.data.fetch_ct`) and re-uses earlier outputs found in the folder.
+CT (:func:`fluorotrack.data.fetch_ct`) and re-uses earlier outputs found in the folder;
+it also writes each bone's CT volume ``<out>/<name>.nii.gz``
+(:func:`~fluorotrack.models.volume.crop_to_mask`: the plain CT in HU on its own grid, the
+bone's label box plus ``BONE_VOLUME_MARGIN_MM``, in the meshes' coordinates).
 
 The meshes are in CT world mm (LPS) as the CT file defines it, so a bone at its CT position
 has ``tf_world_bone = identity`` when the world frame is the CT's frame. The CT's field of
@@ -217,16 +220,62 @@ def _cached_results(out_dir: Path, key: dict[str, Any]) -> dict[str, BoneMeshRes
     return results
 
 
+def bone_volume_path(mesh_path: str | os.PathLike[str]) -> Path:
+    """Return where a bone's CT volume lies beside its mesh: ``<folder>/<bone>.nii.gz``."""
+    from fluorotrack.models.volume import BONE_VOLUME_SUFFIX
+
+    mesh_path = Path(mesh_path)
+    return mesh_path.with_name(mesh_path.stem + BONE_VOLUME_SUFFIX)
+
+
+def write_volume_beside_mesh(ct: Any, mask: np.ndarray, mesh_path: str | os.PathLike[str]
+                             ) -> Path:
+    """Write the CT around one bone's mask beside its mesh (see :func:`bone_volume_path`).
+
+    Parameters
+    ----------
+    ct : Volume
+        The CT the mask was made on (values in HU, written unchanged).
+    mask : (I, J, K) array of bool
+        The bone's voxels on the CT's grid.
+    mesh_path : path-like
+        The bone's mesh file.
+
+    Returns
+    -------
+    Path
+    """
+    from fluorotrack.models.volume import crop_to_mask, write_bone_volume
+
+    return write_bone_volume(bone_volume_path(mesh_path), crop_to_mask(ct, mask))
+
+
+def _write_demo_volumes(results: Mapping[str, BoneMeshResult], quiet: bool, *,
+                        missing_only: bool) -> None:
+    from fluorotrack.data import VERTEBRAE, fetch_ct
+    from fluorotrack.models.segmentation import mask_from_label
+    from fluorotrack.models.volume import read_volume
+
+    if missing_only and all(bone_volume_path(r.mesh_path).is_file() for r in results.values()):
+        return
+    paths = fetch_ct(quiet=quiet)
+    ct, labels = read_volume(paths.ct), read_volume(paths.mask)
+    for name, res in results.items():
+        write_volume_beside_mesh(ct, mask_from_label(labels, VERTEBRAE[name]), res.mesh_path)
+
+
 def demo_results(
     out_dir: str | os.PathLike[str],
     *,
     target_faces: int = DEFAULT_TARGET_FACES,
     fmt: str = "stl",
     quiet: bool = True,
+    volumes: bool = True,
 ) -> dict[str, BoneMeshResult]:
     """Build (or re-use) the demo vertebrae and return their full records.
 
-    See :func:`demo_meshes`; this variant also returns the quality figures.
+    See :func:`demo_meshes`; this variant also returns the quality figures. ``volumes``:
+    write (or keep) each bone's CT volume beside its mesh.
     """
     from fluorotrack.data import VERTEBRAE, fetch_ct
     from fluorotrack.models.segmentation import mask_from_label
@@ -236,6 +285,8 @@ def demo_results(
     key = _manifest_key(target_faces, fmt)
     cached = _cached_results(out_dir, key)
     if cached is not None:
+        if volumes:
+            _write_demo_volumes(cached, quiet, missing_only=True)
         return cached
     paths = fetch_ct(quiet=quiet)
     labels = read_volume(paths.mask)
@@ -255,6 +306,8 @@ def demo_results(
                 "world": "CT LPS mm",
             },
         )
+    if volumes:
+        _write_demo_volumes(results, quiet, missing_only=False)
     entries = []
     for res in results.values():
         entry = res.to_json()
@@ -277,9 +330,10 @@ def demo_meshes(
     """Mesh T11, T12, L1 and L2 of the real CT into ``out_dir``.
 
     Writes ``out_dir/<name>.<fmt>`` (CT world mm, LPS), ``out_dir/<name>.frame.json``
-    (inertia frame, x anterior, y left, z cranial; quality figures and provenance) and a
-    manifest ``demo-meshes.json``. When the manifest matches this version, the face target
-    and the format, and the files exist, nothing is rebuilt.
+    (inertia frame, x anterior, y left, z cranial; quality figures and provenance), the
+    bone's CT volume ``out_dir/<name>.nii.gz`` and a manifest ``demo-meshes.json``. When
+    the manifest matches this version, the face target and the format, and the files exist,
+    nothing is rebuilt (missing volumes are written).
 
     Parameters
     ----------
