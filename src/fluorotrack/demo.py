@@ -298,18 +298,18 @@ def run_command(argv: list[str]) -> dict[str, Any]:
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = cli.main([*argv, "--json"])
-    if rc == 130:  # the command caught Ctrl-C: stop the whole demo, not just this step
+    lines = [ln for ln in buf.getvalue().splitlines() if ln.strip()]
+    try:
+        out = json.loads(lines[-1]) if lines else {}
+    except json.JSONDecodeError:
+        out = {}
+    out = out if isinstance(out, dict) else {"value": out}
+    if rc != 0 and out.get("interrupted"):  # Ctrl-C in the command: stop the whole demo
         raise KeyboardInterrupt
     if rc != 0:
-        raise FluorotrackError(f"`fluorotrack {' '.join(argv)}` exited with status {rc}")
-    lines = [ln for ln in buf.getvalue().splitlines() if ln.strip()]
-    if not lines:
-        return {}
-    try:
-        out = json.loads(lines[-1])
-    except json.JSONDecodeError:
-        return {}
-    return out if isinstance(out, dict) else {"value": out}
+        why = f": {out['error']}" if out.get("error") else ""
+        raise FluorotrackError(f"`fluorotrack {' '.join(argv)}` exited with status {rc}{why}")
+    return out
 
 
 @dataclass

@@ -10,7 +10,20 @@ from __future__ import annotations
 
 
 class FluorotrackError(Exception):
-    """Base class of all errors meant to be read by a user."""
+    """Base class of all errors meant to be read by a user.
+
+    Parameters
+    ----------
+    message : str
+        One line, ``"path: what is wrong"`` where a file is to blame.
+    file : path-like, optional
+        The file to blame, when the message does not start with it (the command line's
+        ``--json`` error object reports it as ``file``).
+    """
+
+    def __init__(self, message: object = "", *, file: object = None) -> None:
+        super().__init__(message)
+        self.file = None if file is None else str(file)
 
 
 class InputError(FluorotrackError, ValueError):
@@ -19,6 +32,10 @@ class InputError(FluorotrackError, ValueError):
 
 class CalibrationError(FluorotrackError, ValueError):
     """A camera cannot be estimated from the data given (too few or degenerate points)."""
+
+
+class RunInterrupted(FluorotrackError, RuntimeError):
+    """The run was stopped by a signal (SIGTERM, SIGHUP) before it finished."""
 
 
 class DataFetchError(FluorotrackError, RuntimeError):

@@ -20,6 +20,8 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 
+from fluorotrack.io._files import dumps_json
+
 #: Human-readable output: always stderr, so that ``--json`` keeps stdout clean.
 console = Console(stderr=True, highlight=False)
 
@@ -40,8 +42,8 @@ def to_jsonable(obj: Any) -> Any:
 
 
 def emit_json(obj: Any) -> None:
-    """Print ``obj`` as one JSON object on stdout."""
-    sys.stdout.write(json.dumps(obj, default=_default) + "\n")
+    """Print ``obj`` as one valid JSON object on stdout (NaN and infinities as ``null``)."""
+    sys.stdout.write(dumps_json(to_jsonable(obj)) + "\n")
     sys.stdout.flush()
 
 
