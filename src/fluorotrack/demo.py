@@ -568,7 +568,8 @@ def _frame_seconds(result: Path) -> dict[str, float]:
 
 def _register(trial: Path, initial: Path, out: Path) -> tuple[dict[str, Any], list[Path]]:
     t0 = time.perf_counter()
-    summary = run_command(["register", str(trial), "--initial", str(initial), "-o", str(out)])
+    summary = run_command(["register", str(trial), "--initial", str(initial), "-o", str(out),
+                           "--overwrite"])
     wall = time.perf_counter() - t0
     data = {"wall_s": wall, **_frame_seconds(out)}
     data["summary"] = {k: v for k, v in summary.items() if isinstance(v, int | float | str)}

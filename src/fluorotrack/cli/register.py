@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-penalty", action="store_true", help="leave out the penetration penalty of Eq. 2"
     )
+    parser.add_argument(
+        "--overwrite", action="store_true",
+        help="replace the results already in OUT (of register, track or another run)",
+    )  # fmt: skip
 
 
 def parse_frames(text: str | None, n_frames: int) -> list[int]:
@@ -123,7 +126,9 @@ def initial_poses(trial: Any, frames: list[int], path: Path | None
 
 def run(args: argparse.Namespace) -> int:
     """Register the chosen frames and write poses.csv and frames.jsonl."""
+    from fluorotrack.io._files import atomic_path, atomic_writer, dumps_json, source_hash
     from fluorotrack.io.poses import PoseCsvAppender, PoseRow
+    from fluorotrack.io.run_folder import RunFolder, trial_fingerprint
     from fluorotrack.io.trial import load_trial
     from fluorotrack.registration.solve import (
         RECOMMENDED_SETTINGS,
@@ -144,14 +149,19 @@ def run(args: argparse.Namespace) -> int:
     initial = initial_poses(trial, frames, args.initial)
     registrar = registrar_from_trial(trial, options)
     out_dir = Path(args.output)
-    out_dir.mkdir(parents=True, exist_ok=True)
     poses_path = out_dir / "poses.csv"
     jsonl_path = out_dir / "frames.jsonl"
+    settings = {"frames": frames, "options": options.to_dict(),
+                "initial": {f: initial[f] for f in frames}}
+    fingerprint = trial_fingerprint(trial, settings,
+                                    code=source_hash("fluorotrack.registration.solve"))
     results = []
     info(f"registering {len(frames)} frame(s) of {trial.name}: {', '.join(trial.bones)}")
     with (
-        PoseCsvAppender(poses_path, ["score", "status"], overwrite=True) as out,
-        open(jsonl_path, "w", encoding="utf-8") as jsonl,
+        RunFolder(out_dir, "register", fingerprint, overwrite=args.overwrite),
+        atomic_path(poses_path) as poses_tmp,
+        atomic_writer(jsonl_path) as jsonl,
+        PoseCsvAppender(poses_tmp, ["score", "status"], overwrite=True) as out,
         progress("register", len(frames)) as advance,
     ):
         for f in frames:
@@ -161,8 +171,7 @@ def run(args: argparse.Namespace) -> int:
                 PoseRow(f, b, res.poses[b], {"score": res.scores[b], "status": res.status})
                 for b in res.poses
             )
-            jsonl.write(json.dumps(res.to_json()) + "\n")
-            jsonl.flush()
+            jsonl.write(dumps_json(res.to_json()) + "\n")
             results.append(res)
             advance()
     seconds = float(sum(r.seconds for r in results))

@@ -59,6 +59,7 @@ from fluorotrack.models.sdf import penetration_depth
 from fluorotrack.registration.contours import offset_bone
 from fluorotrack.registration.optimizer import fd_bfgs
 from fluorotrack.registration.penalty import PenetrationPenalty
+from fluorotrack.registration.sanity import check_geometry, refuse_unmeasurable, result_problems
 from fluorotrack.registration.similarity import EdgeSimilarity, PathLengthSimilarity
 
 #: Similarity modes: the paper's binary edge image ``F``; ``F`` blurred by a Gaussian;
@@ -291,6 +292,11 @@ class FrameResult:
         Per bone, the per-camera terms of Eq. (1).
     stages : list of dict
         Per finite-difference step size: iterations, objective, message.
+    problems : dict of str to list of str
+        Per bone, why its pose is suspect (:mod:`.sanity`: outside a view, similarity far
+        below its start); a frame with any is ``flagged``, never ``ok``.
+    unmeasurable : list of str
+        Bones outside every view: their poses mean nothing.
     """
 
     frame: int
@@ -306,10 +312,14 @@ class FrameResult:
     initial_objective: float = float("nan")
     camera_scores: dict[str, dict[str, float]] = field(default_factory=dict)
     stages: list[dict] = field(default_factory=list)
+    problems: dict[str, list[str]] = field(default_factory=dict)
+    unmeasurable: list[str] = field(default_factory=list)
 
     @property
     def status(self) -> str:
-        """``"ok"`` when converged, else ``"unconverged"``."""
+        """``"flagged"`` with problems, else ``"ok"`` when converged, else ``"unconverged"``."""
+        if self.problems:
+            return "flagged"
         return "ok" if self.converged else "unconverged"
 
     def to_json(self) -> dict[str, Any]:
@@ -334,6 +344,8 @@ class FrameResult:
                 for s in self.stages
             ],
             "poses": {k: np.asarray(v, dtype=float).tolist() for k, v in self.poses.items()},
+            "problems": {k: list(v) for k, v in self.problems.items()},
+            "unmeasurable": list(self.unmeasurable),
         }
 
 
@@ -596,6 +608,9 @@ class FrameRegistrar:
             if tf.shape != (4, 4) or not np.all(np.isfinite(tf)):
                 raise InputError(f"initial pose of {n}: expected a finite (4, 4) matrix")
             tf0.append(tf)
+        before = check_geometry(self.cameras, self.bones, dict(zip(names, tf0, strict=True)),
+                                when=f"at the initial pose of frame {frame}")
+        refuse_unmeasurable(before)
         bones = [self.bones[n] for n in names]
         centres = [tf[:3, :3] @ b.centroid + tf[:3, 3] for tf, b in zip(tf0, bones, strict=True)]
         radius = np.array([self._radius[n] for n in names])
@@ -665,6 +680,10 @@ class FrameRegistrar:
         poses = {n: tfs[i] for i, n in enumerate(names)}
         cam_scores = {n: sim.camera_scores(i, tfs[i]) for i, n in enumerate(names)}
         scores = {n: float(sum(cam_scores[n].values())) for n in names}
+        start_scores = {n: float(sum(sim.camera_scores(i, tf0[i]).values()))
+                        for i, n in enumerate(names)}
+        problems, unmeasurable = result_problems(before, self.cameras, self.bones, poses,
+                                                 start_scores, scores, frame=int(frame))
         penetration = {}
         for a, b in pairs:
             penetration[f"{names[a]}|{names[b]}"] = penetration_depth(
@@ -676,6 +695,7 @@ class FrameRegistrar:
             evaluations=res.evaluations + 1, seconds=time.perf_counter() - start,
             converged=res.converged, message=res.message,
             initial_objective=initial_objective, camera_scores=cam_scores, stages=res.stages,
+            problems=problems, unmeasurable=unmeasurable,
         )
 
 

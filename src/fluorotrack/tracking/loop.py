@@ -48,7 +48,9 @@ import numpy as np
 
 from fluorotrack.errors import InputError
 from fluorotrack.imaging.edges import warp_trapezoid
+from fluorotrack.io._files import source_hash
 from fluorotrack.io.poses import PoseRow
+from fluorotrack.io.run_folder import trial_fingerprint
 from fluorotrack.registration.solve import (
     RECOMMENDED_SETTINGS,
     FrameRegistrar,
@@ -65,8 +67,10 @@ from fluorotrack.tracking.predict import (
 )
 from fluorotrack.tracking.status import (
     FAILED,
+    LOW_SCORE,
     OK,
     STATUSES,
+    BoneStatus,
     StatusRules,
     classify,
     contour_support,
@@ -313,6 +317,8 @@ class Tracker:
         self.bones = self.registrar.bones
         self.template_px = {n: options.template.template_size(c) for n, c in self.cameras.items()}
         self._images: dict[int, dict[str, np.ndarray]] = {}
+        #: The lock of a dead run that the last :meth:`run` took over (None: there was none).
+        self.stale_lock: dict[str, Any] | None = None
 
     # -- images --------------------------------------------------------------------------
     def raw_images(self, frame: int) -> dict[str, np.ndarray]:
@@ -413,8 +419,12 @@ class Tracker:
             state[n].landmarks = lm
         seconds: list[float] = []
         records: list[dict[str, Any]] = []
-        with TrackOutput(out_dir, self.settings(order, start_poses), resume=resume,
-                         overwrite=overwrite) as out:
+        settings = self.settings(order, start_poses)
+        fingerprint = trial_fingerprint(self.trial, settings,
+                                        code=source_hash("fluorotrack.tracking.loop"))
+        with TrackOutput(out_dir, settings, resume=resume, overwrite=overwrite,
+                         fingerprint=fingerprint) as out:
+            self.stale_lock = out.stale_lock
             poses_done = out.state.poses()
             for i, rec in enumerate(out.state.records):
                 if rec["frame"] != order[i]:
@@ -442,7 +452,9 @@ class Tracker:
             state[name].landmarks = np.asarray(lm, dtype=np.float64).reshape(-1, 3)
         for name, status in rec["status"].items():
             if status != FAILED:
-                state[name].add_good(frame, poses[(frame, name)], rec["scores"][name],
+                score = rec["scores"][name]  # frames.jsonl stores NaN as null
+                state[name].add_good(frame, poses[(frame, name)],
+                                     float("nan") if score is None else score,
                                      (rec.get("support") or {}).get(name),
                                      reference=status == OK)
 
@@ -557,6 +569,10 @@ class Tracker:
                 support=support.get(name), support_history=st.support,
                 penetration=_penetration_of(name, result.penetration),
             )
+            flags = result.problems.get(name)  # geometry sanity (registration.sanity)
+            if flags and verdict.status != FAILED:
+                verdict = BoneStatus(FAILED if name in result.unmeasurable else LOW_SCORE,
+                                     "; ".join(flags))
             status[name] = verdict.status
             if verdict.reason:
                 reason[name] = verdict.reason

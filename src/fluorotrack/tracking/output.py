@@ -18,6 +18,10 @@ commit mark: a frame is *complete* when its line is whole (ends with a newline) 
 ``poses.csv`` holds a row for every bone that line says is not ``failed``. On resume,
 everything after the last complete frame (a cut-off line, rows of an unfinished frame) is
 cut away before tracking continues.
+
+The folder is locked while the run writes (:class:`fluorotrack.io.run_folder.OutputLock`);
+given a fingerprint, it also holds ``run.json`` (:class:`~fluorotrack.io.run_folder.RunFolder`),
+and a resume is refused when what the run depends on changed.
 """
 
 from __future__ import annotations
@@ -32,12 +36,14 @@ from typing import Any
 import numpy as np
 
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_path, atomic_write_json, atomic_write_text, dumps_json
 from fluorotrack.io.poses import (
     PoseCsvAppender,
     PoseRow,
     read_complete_frames,
     write_poses_csv,
 )
+from fluorotrack.io.run_folder import OutputLock, RunFolder
 
 #: Format tag of ``track.json``.
 TRACK_FORMAT = "fluorotrack-track/1"
@@ -48,19 +54,6 @@ EXTRA_COLUMNS = ("score", "status", "predictor")
 POSES_NAME = "poses.csv"
 FRAMES_NAME = "frames.jsonl"
 SETTINGS_NAME = "track.json"
-
-
-def _fsync_write(path: Path, text: str, mode: str) -> None:
-    with open(path, mode, encoding="utf-8", newline="") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    _fsync_write(tmp, text, "w")
-    os.replace(tmp, path)
 
 
 def read_frame_records(path: Path) -> list[dict[str, Any]]:
@@ -135,11 +128,17 @@ class TrackOutput:
         already holds a run is an error unless ``overwrite``.
     overwrite : bool
         Start afresh even if ``folder`` holds a run.
+    fingerprint : dict, optional
+        :func:`fluorotrack.io.run_folder.trial_fingerprint` of the run: the folder then
+        records it in ``run.json``, a resume must match it, and results of another command
+        are not replaced without ``overwrite``. Without it only the lock is taken.
 
     Attributes
     ----------
     state : ResumeState
         The complete frames already there (empty for a new run).
+    stale_lock : dict or None
+        The lock of a dead run that this one took over, if any.
     """
 
     def __init__(
@@ -149,18 +148,37 @@ class TrackOutput:
         *,
         resume: bool = False,
         overwrite: bool = False,
+        fingerprint: dict[str, Any] | None = None,
     ) -> None:
         self.folder = Path(folder)
         self.poses_path = self.folder / POSES_NAME
         self.frames_path = self.folder / FRAMES_NAME
         self.settings_path = self.folder / SETTINGS_NAME
-        settings = {"format": TRACK_FORMAT, **json.loads(json.dumps(settings))}
+        settings = {"format": TRACK_FORMAT, **json.loads(dumps_json(settings))}
         if self.folder.exists() and not self.folder.is_dir():
             raise InputError(f"{self.folder}: not a folder")
-        self.folder.mkdir(parents=True, exist_ok=True)
+        if fingerprint is not None:
+            self._run: RunFolder | OutputLock = RunFolder(
+                self.folder, "track", fingerprint, resume=resume, overwrite=overwrite
+            ).lock_folder()
+            lock = self._run.lock
+        else:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            self._run = lock = OutputLock(self.folder, "track").acquire()
+        self.stale_lock = lock.stale if lock is not None else None
+        try:
+            self._open(settings, resume=resume, overwrite=overwrite)
+        except BaseException:
+            self._run.release()
+            raise
+
+    def _open(self, settings: dict[str, Any], *, resume: bool, overwrite: bool) -> None:
+        if resume and not overwrite and self.settings_path.exists():
+            self._check_settings(settings)
+        if isinstance(self._run, RunFolder):
+            self._run.claim()
         existing = [p for p in (self.poses_path, self.frames_path) if p.exists()]
         if resume and self.settings_path.exists():
-            self._check_settings(settings)
             self.state = self._cut_to_complete()
         else:
             if existing and resume and not overwrite:
@@ -175,7 +193,7 @@ class TrackOutput:
                 )
             for p in existing:
                 p.unlink()
-            _atomic_write(self.settings_path, json.dumps(settings, indent=2) + "\n")
+            atomic_write_json(self.settings_path, settings)
             self.state = ResumeState([], [])
         self._poses = PoseCsvAppender(self.poses_path, EXTRA_COLUMNS)
         self._frames = open(self.frames_path, "a", encoding="utf-8", newline="")
@@ -211,14 +229,9 @@ class TrackOutput:
             frame = int(rec["frame"])
             solved = {b for b, s in rec["status"].items() if s != "failed"}
             kept_rows += [r for r in by_frame.get(frame, []) if r.bone in solved]
-        tmp = self.poses_path.with_name(self.poses_path.name + ".tmp")
-        write_poses_csv(tmp, kept_rows, EXTRA_COLUMNS)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.poses_path)
-        _atomic_write(
-            self.frames_path, "".join(json.dumps(rec) + "\n" for rec in kept)
-        )
+        with atomic_path(self.poses_path) as tmp:
+            write_poses_csv(tmp, kept_rows, EXTRA_COLUMNS)
+        atomic_write_text(self.frames_path, "".join(dumps_json(rec) + "\n" for rec in kept))
         return ResumeState(kept, kept_rows)
 
     def append(self, rows: Sequence[PoseRow], record: dict[str, Any]) -> None:
@@ -232,15 +245,18 @@ class TrackOutput:
             The frame's record (JSON-serialisable, with ``frame`` and ``status``).
         """
         self._poses.append(rows)
-        self._frames.write(json.dumps(record) + "\n")
+        self._frames.write(dumps_json(record) + "\n")
         self._frames.flush()
         os.fsync(self._frames.fileno())
 
     def close(self) -> None:
-        """Close both files."""
-        self._poses.close()
-        if not self._frames.closed:
-            self._frames.close()
+        """Close both files and release the folder's lock."""
+        try:
+            self._poses.close()
+            if not self._frames.closed:
+                self._frames.close()
+        finally:
+            self._run.release()
 
     def __enter__(self) -> TrackOutput:
         return self
