@@ -39,9 +39,33 @@ RIGID_TOLERANCE = 1e-6
 
 def _mesh_suffix(path: Path) -> str:
     suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES and path.is_symlink():  # a link named without a suffix
+        suffix = path.resolve().suffix.lower()
     if suffix not in MESH_SUFFIXES:
         raise InputError(f"{path}: unsupported mesh format (use {', '.join(MESH_SUFFIXES)})")
     return suffix
+
+
+def _check_stl(path: Path) -> None:
+    """Refuse a file that is neither a binary STL (size matching its count) nor ASCII STL."""
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(84)
+        if len(head) == 84 and size == 84 + 50 * int.from_bytes(head[80:84], "little"):
+            return
+        start = head + fh.read(4096 - len(head))
+    text = start.lstrip().lower()
+    if text.startswith(b"solid") and (b"facet" in text or size < 4096 or b"endsolid" in text):
+        try:
+            start.decode("ascii")
+            return
+        except UnicodeDecodeError:
+            pass
+    count = int.from_bytes(head[80:84], "little") if len(head) == 84 else 0
+    raise InputError(
+        f"{path}: not an STL file (a binary STL of {size} bytes would need 84 + 50 x its "
+        f"triangle count {count} bytes, and it is not ASCII 'solid ... facet' text)"
+    )
 
 
 def read_mesh(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -73,6 +97,8 @@ def read_mesh(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
     suffix = _mesh_suffix(path)
     if not path.is_file():
         raise InputError(f"{path}: no such mesh file")
+    if suffix == ".stl":
+        _check_stl(path)
     try:
         mesh = trimesh.load_mesh(path, file_type=suffix[1:], process=False)
     except Exception as exc:  # trimesh raises many types for malformed files
