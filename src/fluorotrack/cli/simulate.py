@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--binning", type=int, default=2, choices=(1, 2, 4, 8),
                         help="detector binning of the 2688 x 2208 panels (default 2)")
     parser.add_argument("--frames", type=int, default=None,
-                        help="number of frames (default: the preset's)")
+                        help="number of frames, 1-5000 (default: the preset's)")
     parser.add_argument("--seed", type=int, default=0, help="seed of motion, noise, errors")
     parser.add_argument("--initial-error", type=_pair, default=(2.0, 2.0), metavar="MM,DEG",
                         help="error of the initial poses (default 2,2)")
@@ -58,13 +58,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder of <bone>.stl in CT mm (default: the demo meshes)")
 
 
+#: Most frames ``--frames`` may ask for: each frame is rendered from the CT (seconds to
+#: minutes) and stored per camera, so more is a typing error, not a trial.
+MAX_FRAMES = 5000
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from fluorotrack.pipeline.simulate import simulate_trial
     from fluorotrack.simulate.trial import SimulationOptions, n_steps, with_overrides
 
-    if args.frames is not None and args.frames < 1:
-        raise InputError(f"--frames: need at least 1, got {args.frames}")
+    if args.frames is not None and not 1 <= args.frames <= MAX_FRAMES:
+        raise InputError(f"--frames: expected 1-{MAX_FRAMES} frames, got {args.frames}")
     if not 20.0 <= args.separation <= 160.0:
         raise InputError(f"--separation: expected 20-160 deg, got {args.separation}")
     overrides: dict = {"binning": args.binning, "seed": args.seed, "tilt_deg": args.tilt,

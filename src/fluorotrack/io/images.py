@@ -17,6 +17,7 @@ Supported sources:
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 from pathlib import Path
@@ -197,20 +198,46 @@ class FolderFrames(FrameSource):
         return _read_single(self.files[k])
 
 
+class _TiffComplaints(logging.Handler):
+    """Collects tifffile's warnings (a broken page chain is logged, not raised)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = re.sub(r"^<[^>]*>\s*", "", record.getMessage())  # drop "<tifffile.X @8>"
+        self.messages.append(" ".join(text.split()))
+
+
 class TiffStackFrames(FrameSource):
     """Frames stored as the pages of one TIFF file."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        complaints = _TiffComplaints()
+        logger = logging.getLogger("tifffile")
+        logger.addHandler(complaints)
         try:
             with tifffile.TiffFile(path) as tif:
                 n = len(tif.pages)
                 page = tif.pages[0]
                 page_shape = (page.imagelength, page.imagewidth)
+                size = tif.filehandle.size
+                cut = next((k for k, pg in enumerate(tif.pages)
+                            if max((o + c for o, c in zip(pg.dataoffsets, pg.databytecounts,
+                                                          strict=False)), default=0) > size), None)
         except Exception as exc:
             raise InputError(f"{path}: cannot read TIFF: {exc}") from None
+        finally:
+            logger.removeHandler(complaints)
         if n == 0:
             raise InputError(f"{path}: TIFF has no pages")
+        if cut is not None or complaints.messages:
+            where = f"page {cut}" if cut is not None else f"the page after page {n - 1}"
+            why = f" ({complaints.messages[0]})" if complaints.messages else ""
+            raise InputError(f"{path}: TIFF stack is truncated or corrupt at {where} of "
+                             f"{size} bytes{why}; {n} page(s) could be indexed")
         self.n_frames = n
         self.names = [f"{path.name}#{k}" for k in range(n)] if n > 1 else [path.name]
         self.shape = (int(page_shape[0]), int(page_shape[1]))

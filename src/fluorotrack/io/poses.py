@@ -91,7 +91,32 @@ def _parse_extra(text: str) -> str | float:
         return text
 
 
+#: Characters a bone or camera name may not hold: CSV separators and quotes, the ``A|B``
+#: pair separator of penetration keys, and path separators.
+FORBIDDEN_NAME_CHARS = ',"|/\\'
+
+
+def name_problem(name: str) -> str | None:
+    """Return why ``name`` cannot name a bone or camera (None when it can).
+
+    A name is written unquoted in ``poses.csv`` rows, in ``frames.jsonl`` keys such as
+    ``"A|B"`` and in file names, so it must be non-empty, printable, without surrounding
+    spaces and without any of :data:`FORBIDDEN_NAME_CHARS`.
+    """
+    if not isinstance(name, str) or name == "":
+        return "is empty"
+    if name != name.strip():
+        return "has leading or trailing spaces"
+    bad = sorted({ch for ch in name if ch in FORBIDDEN_NAME_CHARS or not ch.isprintable()})
+    if bad:
+        return f"holds {', '.join(repr(ch) for ch in bad)} (not allowed in a name)"
+    return None
+
+
 def _row_cells(row: PoseRow, extra_columns: Sequence[str]) -> list[str]:
+    problem = name_problem(row.bone)
+    if problem:
+        raise InputError(f"poses.csv: bone name {row.bone!r} {problem}")
     tf = row.tf_world_bone
     cells = [str(row.frame), row.bone]
     cells += [repr(float(x)) for x in tf[:3, :].ravel()]
@@ -200,6 +225,8 @@ def _parse_row(path: Path, line_no: int, cells: list[str], extra_columns: list[s
 
 def _read(path: Path, *, tolerate_truncation: bool) -> tuple[list[PoseRow], list[str], int]:
     """Parse ``path``; return rows, extra columns and the byte length of the part kept."""
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a poses.csv file")
     if not path.is_file():
         raise InputError(f"{path}: no such file")
     try:

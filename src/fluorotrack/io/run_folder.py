@@ -10,7 +10,8 @@ A run's output folder holds, besides its results, two small files:
 ``run.json``
     Which command's results the folder holds (``fluorotrack-run/1``) and the *fingerprint*
     of everything they depend on: the code version, the trial file, the cameras, the
-    meshes' bytes, the images' names, sizes and modification stamps, and the options. A
+    meshes' bytes, the volumes' and images' names, sizes and modification stamps, and the
+    options. A
     resume recomputes it and refuses, listing what changed, when it differs; ``register``
     and ``track`` refuse to replace a folder's results without ``overwrite``.
 
@@ -222,7 +223,8 @@ def trial_fingerprint(trial: Any, settings: Mapping[str, Any], *, code: str) -> 
     Returns
     -------
     dict
-        ``code``, ``trial``, ``cameras``, ``meshes``, ``images``, ``options``: plain JSON.
+        ``code``, ``trial``, ``cameras``, ``meshes`` (SHA-256), ``volumes`` (size and
+        modification stamp), ``images`` (names, sizes, stamps), ``options``: plain JSON.
     """
     images = {}
     for name, source in trial.frames.items():
@@ -235,12 +237,15 @@ def trial_fingerprint(trial: Any, settings: Mapping[str, Any], *, code: str) -> 
         frame_json = mesh.with_name(mesh.stem + ".frame.json")
         if frame_json.is_file():
             meshes[name]["frame_sha256"] = file_sha256(frame_json)
+    volumes = {name: {"file": str(bone.volume), "stamp": _stamp(Path(bone.volume))}
+               for name, bone in trial.bones.items() if getattr(bone, "volume", None)}
     cameras = {name: _digest(getattr(cam, "P", None)) for name, cam in trial.cameras.items()}
     return {
         "code": {"version": fluorotrack.__version__, "sources": code},
         "trial": {"file": str(trial.path), "sha256": file_sha256(trial.path)},
         "cameras": cameras,
         "meshes": meshes,
+        "volumes": volumes,
         "images": images,
         "options": _digest(settings),
     }
@@ -264,7 +269,8 @@ def fingerprint_changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[
         changes.append(f"the trial file ({new.get('trial', {}).get('file')})")
     if old.get("options") != new.get("options"):
         changes.append("the options")
-    for key, what in (("cameras", "camera"), ("meshes", "mesh of"), ("images", "images of")):
+    for key, what in (("cameras", "camera"), ("meshes", "mesh of"), ("volumes", "volume of"),
+                      ("images", "images of")):
         a, b = old.get(key) or {}, new.get(key) or {}
         for name in sorted(set(a) | set(b)):
             if name not in a or name not in b:
@@ -273,7 +279,7 @@ def fingerprint_changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[
                 detail = ""
                 if key == "images":
                     detail = f" ({_changed_stamps(a[name].get('stamps', []), b[name]['stamps'])})"
-                elif key == "meshes":
+                elif key in ("meshes", "volumes"):
                     detail = f" ({b[name]['file']})"
                 changes.append(f"{what} {name}{detail}")
     if not changes and dict(old) != dict(new):

@@ -25,6 +25,7 @@ from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import Camera
 from fluorotrack.io.images import FrameSource, open_frames
 from fluorotrack.io.meshes import MESH_SUFFIXES, load_bone_model
+from fluorotrack.io.poses import name_problem
 from fluorotrack.models.bone import BoneModel
 
 #: Format string every trial.toml starts with.
@@ -186,6 +187,8 @@ class _Context:
         if not isinstance(value, str) or value.strip() == "":
             raise self.error(where, f"must be a path (string), got {value!r}")
         resolved = self.root / value
+        if kind == "file" and resolved.is_dir():
+            raise self.error(where, f"{value} is a folder, not a file")
         if kind == "file" and not resolved.is_file():
             raise self.error(where, f"no such file {value}")
         if not resolved.exists():
@@ -315,7 +318,14 @@ def _camera(
     return P, settings, frames, stated_size
 
 
+def _check_name(ctx: _Context, kind: str, name: str) -> None:
+    problem = name_problem(name)
+    if problem:
+        raise ctx.error(f"[{kind}]", f"the name {name!r} {problem}")
+
+
 def _bone(ctx: _Context, name: str, doc: Any) -> BoneSpec:
+    _check_name(ctx, "bones", name)
     table = f"bones.{name}"
     doc = _table(ctx, f"[{table}]", doc)
     _unknown(ctx, table, doc, BONE_KEYS)
@@ -462,6 +472,7 @@ def load_trial(path: str | os.PathLike[str]) -> Trial:
     frames: dict[str, FrameSource] = {}
     first: str | None = None
     for index, (cam_name, cam_doc) in enumerate(cameras_doc.items()):
+        _check_name(ctx, "cameras", cam_name)
         P, cam_settings, source, stated = _camera(ctx, cam_name, cam_doc, index)
         height, width = source.shape
         where = f"[cameras.{cam_name}] images"

@@ -565,6 +565,7 @@ class Tracker:
                 score, tf, centre_model=self.bones[name].centroid, history=st.history,
                 last_good=(st.good[-1][1], st.good[-1][0]) if st.good else None,
                 frame=k, edge_pixels=list(edge_pixels.values()), rules=self.options.status,
+                image_widths=[prepared.edges[c].shape[1] for c in edge_pixels],
                 predicted=predicted[name] if predictor[name] != "initial" else None,
                 support=support.get(name), support_history=st.support,
                 penetration=_penetration_of(name, result.penetration),

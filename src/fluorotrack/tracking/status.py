@@ -4,7 +4,8 @@ The rules, applied in this order to each bone after its frame was registered (de
 :class:`StatusRules`, overridable by ``[tracking]`` keys of the same names):
 
 1. ``failed`` when the frame's images hold no usable edges in some view: fewer than
-   ``min_edge_pixels`` edge pixels (e.g. a blank or missing frame), or the registration gave
+   ``min_edge_pixels`` edge pixels (given for a 1024 px wide image, scaled down in
+   proportion for narrower ones; e.g. a blank or missing frame), or the registration gave
    no finite pose or score.
 2. ``failed`` when the pose jumps from the bone's last good pose by more than
    ``max_translation_mm`` (centroid displacement) or ``max_rotation_deg`` per frame of gap:
@@ -69,7 +70,8 @@ class StatusRules:
     max_rotation_deg : float
         Largest rotation per frame, degrees.
     min_edge_pixels : int
-        Fewest edge pixels in each view's edge image.
+        Fewest edge pixels in each view's edge image, at a 1024 px wide image (scaled down
+        for narrower ones: :func:`min_edge_pixels_for`).
     reference_frames : int
         The bone's first good frames whose median score (and contour support) is the
         reference of the ratio rules.
@@ -150,6 +152,23 @@ def pose_jump(
     return d, angle
 
 
+#: Image width (px) at which ``StatusRules.min_edge_pixels`` applies unscaled.
+EDGE_REFERENCE_WIDTH_PX = 1024
+
+
+def min_edge_pixels_for(min_edge_pixels: float, width: int | None) -> float:
+    """Return the edge-pixel minimum of rule 1 for an image ``width`` px wide.
+
+    An edge's pixel count grows with the image's resolution, so the minimum (given for
+    :data:`EDGE_REFERENCE_WIDTH_PX`) shrinks in proportion for narrower images: the
+    hand-sized example's 80 px views show its bone with about 30 edge pixels. Wider images
+    keep the minimum; it never drops below one pixel (a blank view always fails).
+    """
+    if width is None:
+        return float(min_edge_pixels)
+    return max(1.0, float(min_edge_pixels) * min(1.0, width / EDGE_REFERENCE_WIDTH_PX))
+
+
 def classify(
     score: float,
     tf_world_bone: np.ndarray | None,
@@ -164,6 +183,7 @@ def classify(
     support: float | None = None,
     support_history: Sequence[float] = (),
     penetration: Mapping[str, float] | None = None,
+    image_widths: Sequence[int] | None = None,
 ) -> BoneStatus:
     """Apply the status rules to one bone of one registered frame.
 
@@ -194,6 +214,9 @@ def classify(
         Contour supports of the bone's earlier ``ok`` frames in this run.
     penetration : mapping of str to float, optional
         Penetration depth (mm) into each neighbour, by neighbour name.
+    image_widths : sequence of int, optional
+        Width (px) of each view's image, in the order of ``edge_pixels``: the edge-pixel
+        minimum is scaled to it (:func:`min_edge_pixels_for`). Default: not scaled.
 
     Returns
     -------
@@ -201,8 +224,12 @@ def classify(
         The first rule that applies; several ``low-score`` reasons are joined by ``"; "``.
     """
     rules = rules or StatusRules()
-    if edge_pixels and min(edge_pixels) < rules.min_edge_pixels:
-        return BoneStatus(FAILED, f"no edges in a view ({min(edge_pixels)} edge pixels)")
+    widths = list(image_widths) if image_widths is not None else [None] * len(edge_pixels)
+    for count, width in zip(edge_pixels, widths, strict=True):
+        needed = min_edge_pixels_for(rules.min_edge_pixels, width)
+        if count < needed:
+            return BoneStatus(FAILED, f"no edges in a view ({count} edge pixels, "
+                                      f"fewer than {needed:.3g})")
     if tf_world_bone is None or not np.all(np.isfinite(tf_world_bone)) or not np.isfinite(score):
         return BoneStatus(FAILED, "registration gave no finite pose or score")
     if last_good is not None:
