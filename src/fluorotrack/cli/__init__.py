@@ -35,8 +35,8 @@ EXIT_BUG = 1
 
 #: Modules (in ``fluorotrack.cli``) of the commands shown by ``--help``, in tour order.
 COMMANDS: tuple[str, ...] = (
-    "info", "convert", "mesh", "simulate", "calibrate", "register", "track", "evaluate", "report",
-    "demo",
+    "info", "convert", "import_", "mesh", "simulate", "calibrate", "register", "track",
+    "evaluate", "report", "export", "demo",
 )
 
 
