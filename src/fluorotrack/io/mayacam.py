@@ -187,8 +187,11 @@ def read_mayacam(path: str | os.PathLike[str], name: str, *, length_scale: float
     path = Path(path)
     lines = _lines(path)
     version = mayacam_version(path)
-    K, R, t, width, height = (_read_v2 if version == 2 else _read_v1)(path, lines)
-    P = projection_from_krt(K, R, np.asarray(t) * float(length_scale))
+    with np.errstate(over="ignore", invalid="ignore"):
+        K, R, t, width, height = (_read_v2 if version == 2 else _read_v1)(path, lines)
+        P = projection_from_krt(K, R, np.asarray(t) * float(length_scale))
+    if not np.all(np.isfinite(P)):
+        raise InputError(f"{path}: numbers too large: the camera's projection overflows")
     return Camera(name=name, P=P, width=width, height=height)
 
 

@@ -223,6 +223,14 @@ def _parse_row(path: Path, line_no: int, cells: list[str], extra_columns: list[s
     return PoseRow(frame=frame, bone=bone, tf_world_bone=tf, extra=extra)
 
 
+def _cells(path: Path, line_no: int, line: str) -> list[str]:
+    """Split one CSV line; a stray carriage return or quote is the file's fault."""
+    try:
+        return next(csv.reader([line.rstrip("\r")]))
+    except csv.Error as exc:
+        raise InputError(f"{path}: line {line_no}: not a CSV row ({exc})") from None
+
+
 def _read(path: Path, *, tolerate_truncation: bool) -> tuple[list[PoseRow], list[str], int]:
     """Parse ``path``; return rows, extra columns and the byte length of the part kept."""
     if path.is_dir():
@@ -241,7 +249,7 @@ def _read(path: Path, *, tolerate_truncation: bool) -> tuple[list[PoseRow], list
         if tolerate_truncation:
             return [], [], 0
         raise InputError(f"{path}: empty file (no header line)")
-    extra_columns = _parse_header(path, next(csv.reader([complete[0].rstrip("\r")])))
+    extra_columns = _parse_header(path, _cells(path, 1, complete[0]))
     offset = len(complete[0].encode("utf-8")) + 1
     rows: list[PoseRow] = []
     ends: list[int] = []  # byte offset after each row's line
@@ -250,7 +258,7 @@ def _read(path: Path, *, tolerate_truncation: bool) -> tuple[list[PoseRow], list
         offset += len(line.encode("utf-8")) + 1
         if line.strip() == "":
             continue
-        cells = next(csv.reader([line.rstrip("\r")]))
+        cells = _cells(path, line_no, line)
         rows.append(_parse_row(path, line_no, cells, extra_columns))
         ends.append(offset)
     if ends:
