@@ -124,7 +124,7 @@ def phantoms():
     """The phantom helpers, for tests (importlib import mode: no sibling imports)."""
     return types.SimpleNamespace(
         look_at_camera=look_at_camera, make_cameras=make_cameras, make_bone=make_bone,
-        render_images=render_images, perturb=perturb,
+        render_images=render_images, perturb=perturb, rays_of=rays_of,
     )
 
 

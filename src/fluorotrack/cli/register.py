@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "for every frame)",
     )  # fmt: skip
     parser.add_argument(
-        "--similarity", choices=("paper", "gaussian", "gradient", "pathlength"), default=None,
+        "--similarity", choices=("paper", "gaussian", "gradient", "pathlength", "drr"),
+        default=None,
         help="similarity mode with its own defaults (default: the trial's [registration] "
         "table, else registration.solve.RECOMMENDED_SETTINGS: pathlength, penalty in the "
         "last stage)",
@@ -168,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
             prepared = registrar.prepare(trial.read_frame(f), frame=f)
             res = registrar.register(prepared, initial[f], frame=f)
             out.append(
-                PoseRow(f, b, res.poses[b], {"score": res.scores[b], "status": res.status})
+                PoseRow(f, b, res.poses[b], {"score": res.scores[b],
+                                             "status": res.status_of(b)})
                 for b in res.poses
             )
             jsonl.write(dumps_json(res.to_json()) + "\n")

@@ -36,7 +36,11 @@ TOP_KEYS = (
     "cameras", "bones", "registration", "tracking", "simulation",
 )  # fmt: skip
 #: Allowed keys of a ``[cameras.NAME]`` table.
-CAMERA_KEYS = ("images", "projection", "dlt", "mayacam", "trapezoid", "canny_low", "canny_high")
+CAMERA_KEYS = (
+    "images", "projection", "dlt", "mayacam", "trapezoid", "canny_low", "canny_high", "intensity",
+)  # fmt: skip
+#: Values of a camera's ``intensity`` (how the ``drr`` similarity reads its frames).
+INTENSITY_VALUES = ("log", "linear", "auto")
 #: The keys that give a camera's calibration (exactly one per camera).
 CALIBRATION_KEYS = ("projection", "dlt", "mayacam")
 #: Allowed keys of a ``[bones.NAME]`` table.
@@ -65,6 +69,9 @@ class CameraSettings:
     calibration : str
         Where the projection came from: ``"projection"``, ``"dlt:<file>#<column>"`` or
         ``"mayacam:<file>"`` (paths as written in trial.toml).
+    intensity : str or None
+        ``"log"``, ``"linear"`` or ``"auto"``: how the ``drr`` similarity reads this
+        camera's grey levels (None: the registration option).
     """
 
     images: Path
@@ -72,6 +79,7 @@ class CameraSettings:
     canny_high: float | None = None
     trapezoid: np.ndarray | None = None
     calibration: str = "projection"
+    intensity: str | None = None
 
 
 @dataclass(frozen=True)
@@ -312,8 +320,13 @@ def _camera(
     high = _number(ctx, f"[{table}] canny_high", doc["canny_high"]) if "canny_high" in doc else None
     if low is not None and high is not None and low > high:
         raise ctx.error(f"[{table}] canny_low", f"{low:g} is above canny_high {high:g}")
+    intensity = doc.get("intensity")
+    if intensity is not None and intensity not in INTENSITY_VALUES:
+        allowed = ", ".join(INTENSITY_VALUES)
+        raise ctx.error(f"[{table}] intensity", f"must be one of {allowed}, got {intensity!r}")
     settings = CameraSettings(
-        images=images, canny_low=low, canny_high=high, trapezoid=trapezoid, calibration=source
+        images=images, canny_low=low, canny_high=high, trapezoid=trapezoid, calibration=source,
+        intensity=intensity,
     )
     return P, settings, frames, stated_size
 

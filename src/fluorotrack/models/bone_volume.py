@@ -11,11 +11,14 @@ the weight ::
          = 0                                            beyond
 
 with ``d`` the signed distance to the mesh (:mod:`fluorotrack.models.sdf`, negative inside).
-The default margin, :data:`DEFAULT_MARGIN_MM` = 1 mm, covers the cortex a segmented mesh
-cuts (smoothed meshes lie a few tenths of a mm inside or outside the label's boundary, and
-the CT blurs the cortex over about a voxel); the cosine taper, :data:`DEFAULT_TAPER_MM` =
-1 mm, makes the mask fall to zero smoothly, so the DRR has no artificial edge where the
-mask ends.
+The default margin, :data:`DEFAULT_MARGIN_MM` = 0 mm, keeps the bone to its mesh and the
+cosine taper, :data:`DEFAULT_TAPER_MM` = 0.5 mm, lets the mask fall to zero smoothly over
+about one CT voxel, so the DRR has no artificial edge where the mask ends and the cortex the
+mesh cuts still counts half. A wider margin takes in what touches the bone: the next
+vertebra across a thin disc, rib heads at the costovertebral joints. Those move with the
+bone in the DRR but not in the frame, and pull the pose (measured in docs/registration.md:
+on the foreign trial a 1 mm margin + 1 mm taper put the peak of the score 1-1.5 deg off
+the truth in rotation; 0 + 0.5 mm put it within 0.5 deg).
 
 Attenuation
 -----------
@@ -51,9 +54,9 @@ from fluorotrack.models.sdf import bone_sdf
 from fluorotrack.models.volume import Volume, world_to_index
 
 #: Distance outside the mesh (mm) that still belongs to the bone.
-DEFAULT_MARGIN_MM = 1.0
+DEFAULT_MARGIN_MM = 0.0
 #: Width (mm) of the cosine taper of the mask beyond the margin.
-DEFAULT_TAPER_MM = 1.0
+DEFAULT_TAPER_MM = 0.5
 #: HU of the soft tissue a bone displaces (water).
 SOFT_TISSUE_HU = 0.0
 #: Linear attenuation of water per mm (about 60 keV); sets the units only.

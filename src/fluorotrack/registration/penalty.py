@@ -44,6 +44,35 @@ class PenetrationPenalty:
     def __init__(self, sdf_spacing: float = 0.5, tolerance: float = 0.0) -> None:
         self.sdf_spacing = float(sdf_spacing)
         self.tolerance = float(tolerance)
+        self.reference: dict[tuple[int, int], float] = {}
+
+    def set_reference(self, bones: list[BoneModel]) -> dict[tuple[str, str], float]:
+        """Measure every pair's depth in the CT arrangement and forgive it from now on.
+
+        In the CT the meshes were segmented from, every bone sits at the identity pose;
+        segmented meshes of touching bones overlap there by what the segmentation left.
+        After this call :meth:`depth` is ``max(0, D - D_CT - tolerance)``.
+
+        Parameters
+        ----------
+        bones : list of BoneModel
+            All bones (meshes in the CT's coordinates).
+
+        Returns
+        -------
+        dict of (str, str) to float
+            ``D_CT`` (mm) of every pair that overlaps there.
+        """
+        eye = np.eye(4)
+        out = {}
+        for a, bone_a in enumerate(bones):
+            for bone_b in bones[a + 1:]:
+                d = penetration_depth(bone_a, eye, bone_b, eye)
+                key = (id(bone_a), id(bone_b))
+                self.reference[key] = self.reference[key[::-1]] = d
+                if d > 0:
+                    out[(bone_a.name, bone_b.name)] = d
+        return out
 
     def prepare(self, bones: list[BoneModel]) -> None:
         """Compute (or reuse) the signed distance field of every bone."""
@@ -55,4 +84,5 @@ class PenetrationPenalty:
     ) -> float:
         """Return the penetration depth of the pair beyond the tolerance, mm."""
         depth = penetration_depth(bone_a, tf_a, bone_b, tf_b)
-        return max(0.0, depth - self.tolerance)
+        reference = self.reference.get((id(bone_a), id(bone_b)), 0.0)
+        return max(0.0, depth - reference - self.tolerance)

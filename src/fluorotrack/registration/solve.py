@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import cv2
@@ -44,8 +43,6 @@ from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import Camera
 from fluorotrack.geometry.transforms import compose, params_to_transform
 from fluorotrack.imaging.edges import (
-    DEFAULT_CANNY,
-    DEFAULT_SIGMA,
     PAPER_MIN_CONTOUR_PX,
     PAPER_MIN_EDGE_PX,
     edge_image,
@@ -56,319 +53,21 @@ from fluorotrack.imaging.edges import (
 )
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.models.sdf import penetration_depth
+from fluorotrack.models.volume import Volume
+from fluorotrack.registration.bone_status import bone_status
 from fluorotrack.registration.contours import offset_bone
+from fluorotrack.registration.drr_levels import DrrLevels, full_scale
+from fluorotrack.registration.drr_similarity import DrrSimilarity, SumSimilarity
 from fluorotrack.registration.optimizer import fd_bfgs
+from fluorotrack.registration.options import (  # noqa: F401  (re-exported)
+    RECOMMENDED_SETTINGS,
+    SIMILARITY_MODES,
+    RegistrationOptions,
+)
 from fluorotrack.registration.penalty import PenetrationPenalty
+from fluorotrack.registration.result import FrameResult, PreparedFrame
 from fluorotrack.registration.sanity import check_geometry, refuse_unmeasurable, result_problems
 from fluorotrack.registration.similarity import EdgeSimilarity, PathLengthSimilarity
-
-#: Similarity modes: the paper's binary edge image ``F``; ``F`` blurred by a Gaussian;
-#: the gradient magnitude of the frame correlated (zero-mean) with ``V'``; the frame
-#: correlated with the mesh's projected path length (:class:`~.similarity.
-#: PathLengthSimilarity`).
-SIMILARITY_MODES = ("paper", "gaussian", "gradient", "pathlength")
-
-#: Settings of ``fluorotrack register`` when neither ``--similarity`` nor the trial's
-#: ``[registration]`` table chooses a similarity: the most accurate setting measured on
-#: the simulator's presets (docs/registration.md, "Measured"). ``RegistrationOptions()``
-#: itself stays the paper's method.
-RECOMMENDED_SETTINGS: dict[str, Any] = {
-    "similarity": "pathlength",
-    "pathlength_sigma": 2.0,
-    "penalty_stages": "last",
-    "penalty_tolerance_mm": 0.3,
-}
-
-
-@dataclass
-class RegistrationOptions:
-    """Settings of one-frame registration (the ``[registration]`` table of trial.toml).
-
-    Attributes
-    ----------
-    mu : float
-        Penalty coefficient of Eq. (2) (paper: 1000).
-    use_penalty : bool
-        Include the penetration penalty.
-    penalty_stages : str
-        ``"all"``: the penalty is part of the objective at every step size (the paper);
-        ``"last"``: only while BFGS runs with the last (finest) step size, so that the
-        bones first follow their edges and the penalty then resolves the remaining
-        overlaps (initial guesses of articulated bones that interpenetrate by millimetres
-        otherwise let the steep penalty, mu = 1000 per mm, dominate the whole search).
-    penalty_tolerance_mm : float
-        Penetration allowed without cost: the penalty uses ``max(0, D_ij - tolerance)``
-        (0 = the paper). ``FrameResult.penetration`` always reports the full ``D_ij``.
-    steps : tuple of float
-        Finite-difference step sizes, coarse to fine, mm (rotations in mm of arc at the
-        bone's radius of gyration); BFGS restarts at each.
-    max_iterations : int
-        BFGS iterations per step size.
-    ftol, xtol : float
-        Convergence tolerances (:func:`~.optimizer.fd_bfgs`).
-    max_step : float
-        Largest move of one bone in one iteration, mm.
-    similarity : str
-        ``"paper"`` (binary Canny ``F``, Eq. 1), ``"gaussian"`` (``F`` blurred by
-        ``edge_sigma``) or ``"gradient"`` (``F`` = gradient magnitude of the frame after
-        the Gaussian filter, no Canny; each camera term the Pearson correlation of ``F``
-        and ``V'`` over the ROI) or ``"pathlength"`` (the windowed frame, negated and
-        blurred by ``gaussian_sigma``, against the mesh's projected path length blurred by
-        ``pathlength_sigma``; see :class:`~.similarity.PathLengthSimilarity`).
-    edge_sigma : float
-        Blur (px) of ``F`` in the ``"gaussian"`` mode.
-    canny_low, canny_high : float
-        Canny thresholds for cameras whose settings give none (8-bit scale).
-    gaussian_sigma : float
-        Gaussian filter (px) before Canny.
-    min_edge_px, min_contour_px : float or None
-        Shortest edge segment kept in ``F`` and shortest contour chain drawn in ``V``;
-        ``None``: the paper's 10 px and 100 px scaled to the image width (in the
-        ``"gradient"`` mode, contour chains are not filtered by default: chains that
-        appear and vanish with the pose make the score jump).
-    dilations : int
-        3x3 dilations of ``V`` (paper: 2).
-    dilation_profile : str
-        ``"ramp"``: ``V'`` is the mean of ``V`` and its successive dilations, so it falls
-        off linearly across the band (our reading of the paper's "to create an intensity
-        gradient along the edges, V was dilated twice"); ``"flat"``: the last dilation
-        alone (a binary band, flat inside).
-    roi_margin_px, roi_margin_frac : float
-        Enlargement of each bone's region of interest.
-    sdf_spacing : float
-        Grid spacing of the signed distance fields, mm.
-    pair_slack_mm : float
-        Pairs farther apart than this (bounding spheres, initial poses) are skipped.
-    antialias : bool
-        Draw contours anti-aliased (sub-pixel).
-    pyramid : bool
-        Coarse-to-fine smoothing tied to the step schedule: while BFGS runs with step
-        ``h`` (mm), ``F`` is blurred by a Gaussian of ``pyramid_scale * h * px_per_mm``
-        pixels (``px_per_mm``: focal length over the source-to-bone distance, mean over
-        bones and cameras), so that coarse steps see a wide basin and fine steps a sharp
-        one. Off in the paper's method.
-    pyramid_scale : float
-        Blur per mm of step, in units of the projected millimetre.
-    contour_offset_mm : float
-        The virtual contour is drawn from the mesh moved along its vertex normals by this
-        distance (mm, negative = inward; 0 = the paper): the intensity edge of a projected
-        bone whose surface is blurred (CT resolution, detector blur, a dense cortex just
-        inside the surface) lies inside its geometric silhouette, so the exact contour
-        correlates best with a slightly enlarged or tilted pose. Only the contours move;
-        the penalty uses the meshes as they are.
-    pathlength_sigma : float
-        Gaussian blur (px) of the path-length image in the ``"pathlength"`` mode.
-    pathlength_measure : str
-        ``"gradient"`` (gradient correlation) or ``"intensity"`` (Pearson correlation of
-        the images) in the ``"pathlength"`` mode.
-    pathlength_shell_mm : float
-        Cortical shell thickness (mm) of the two-density bone model in the
-        ``"pathlength"`` mode (0: uniform density).
-    """
-
-    mu: float = 1000.0
-    use_penalty: bool = True
-    penalty_tolerance_mm: float = 0.0
-    penalty_stages: str = "all"
-    steps: tuple[float, ...] = (2.0, 1.0, 0.5, 0.25)
-    max_iterations: int = 40
-    ftol: float = 1e-7
-    xtol: float = 1e-3
-    max_step: float = 5.0
-    similarity: str = "paper"
-    edge_sigma: float = 2.0
-    canny_low: float = DEFAULT_CANNY[0]
-    canny_high: float = DEFAULT_CANNY[1]
-    gaussian_sigma: float = DEFAULT_SIGMA
-    min_edge_px: float | None = None
-    min_contour_px: float | None = None
-    dilations: int = 2
-    dilation_profile: str = "ramp"
-    roi_margin_px: float = 20.0
-    roi_margin_frac: float = 0.1
-    sdf_spacing: float = 0.5
-    pair_slack_mm: float = 10.0
-    antialias: bool = True
-    pyramid: bool = False
-    pyramid_scale: float = 0.5
-    contour_offset_mm: float = 0.0
-    pathlength_sigma: float = 1.0
-    pathlength_measure: str = "gradient"
-    pathlength_shell_mm: float = 0.0
-
-    def __post_init__(self) -> None:
-        self.steps = tuple(float(s) for s in self.steps)
-        if not self.steps or any(s <= 0 for s in self.steps):
-            raise InputError(f"[registration] steps: need positive step sizes, got {self.steps}")
-        if self.similarity not in SIMILARITY_MODES:
-            raise InputError(
-                f"[registration] similarity: {self.similarity!r} is not one of {SIMILARITY_MODES}"
-            )
-        if self.dilation_profile not in ("ramp", "flat"):
-            raise InputError(
-                f"[registration] dilation_profile: {self.dilation_profile!r} "
-                "is not 'ramp' or 'flat'"
-            )
-        if self.pathlength_measure not in ("gradient", "intensity"):
-            raise InputError(
-                f"[registration] pathlength_measure: {self.pathlength_measure!r} "
-                "is not 'gradient' or 'intensity'"
-            )
-        if self.penalty_stages not in ("all", "last"):
-            raise InputError(
-                f"[registration] penalty_stages: {self.penalty_stages!r} is not 'all' or 'last'"
-            )
-        if self.pathlength_shell_mm < 0:
-            raise InputError("[registration] pathlength_shell_mm: must be >= 0")
-        if self.penalty_tolerance_mm < 0:
-            raise InputError("[registration] penalty_tolerance_mm: must be >= 0")
-        if self.mu < 0:
-            raise InputError(f"[registration] mu: must be >= 0, got {self.mu}")
-        if self.max_iterations < 1:
-            raise InputError("[registration] max_iterations: must be >= 1")
-
-    @classmethod
-    def from_mapping(
-        cls, table: Mapping[str, Any] | None, *, source: str = "[registration]"
-    ) -> RegistrationOptions:
-        """Build options from a dict (e.g. trial.toml's ``[registration]`` table).
-
-        Parameters
-        ----------
-        table : mapping or None
-            Keys are attribute names; missing keys keep their defaults.
-        source : str, optional
-            Named in error messages.
-
-        Returns
-        -------
-        RegistrationOptions
-        """
-        known = {f.name for f in fields(cls)}
-        table = dict(table or {})
-        unknown = sorted(set(table) - known)
-        if unknown:
-            raise InputError(f"{source}: unknown key(s) {', '.join(unknown)}")
-        try:
-            return cls(**table)
-        except TypeError as exc:
-            raise InputError(f"{source}: {exc}") from exc
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain-dict form (for records)."""
-        out = asdict(self)
-        out["steps"] = list(self.steps)
-        return out
-
-
-@dataclass
-class FrameResult:
-    """Result of registering the bones of one frame.
-
-    Attributes
-    ----------
-    frame : int
-        Frame index.
-    poses : dict of str to (4, 4) array
-        Registered ``tf_world_bone`` per bone.
-    scores : dict of str to float
-        ``S_i`` of Eq. (1) per bone at the result.
-    objective : float
-        ``I`` of Eq. (2) at the result.
-    penetration : dict of str to float
-        ``"A|B"`` -> ``D_ij`` (mm) for every evaluated pair.
-    iterations, evaluations : int
-        BFGS iterations and objective evaluations (a partial evaluation for one bone's
-        finite difference counts as one).
-    seconds : float
-        Wall time of the optimisation.
-    converged : bool
-        The finest step size stopped by a convergence rule.
-    message : str
-        Why the optimiser stopped.
-    initial_objective : float
-        ``I`` at the initial poses.
-    camera_scores : dict
-        Per bone, the per-camera terms of Eq. (1).
-    stages : list of dict
-        Per finite-difference step size: iterations, objective, message.
-    problems : dict of str to list of str
-        Per bone, why its pose is suspect (:mod:`.sanity`: outside a view, similarity far
-        below its start); a frame with any is ``flagged``, never ``ok``.
-    unmeasurable : list of str
-        Bones outside every view: their poses mean nothing.
-    """
-
-    frame: int
-    poses: dict[str, np.ndarray]
-    scores: dict[str, float]
-    objective: float
-    penetration: dict[str, float]
-    iterations: int
-    evaluations: int
-    seconds: float
-    converged: bool
-    message: str
-    initial_objective: float = float("nan")
-    camera_scores: dict[str, dict[str, float]] = field(default_factory=dict)
-    stages: list[dict] = field(default_factory=list)
-    problems: dict[str, list[str]] = field(default_factory=dict)
-    unmeasurable: list[str] = field(default_factory=list)
-
-    @property
-    def status(self) -> str:
-        """``"flagged"`` with problems, else ``"ok"`` when converged, else ``"unconverged"``."""
-        if self.problems:
-            return "flagged"
-        return "ok" if self.converged else "unconverged"
-
-    def to_json(self) -> dict[str, Any]:
-        """Plain-JSON form, one line of ``frames.jsonl``."""
-        return {
-            "frame": int(self.frame),
-            "status": self.status,
-            "objective": float(self.objective),
-            "initial_objective": float(self.initial_objective),
-            "scores": {k: float(v) for k, v in self.scores.items()},
-            "camera_scores": {
-                b: {c: float(v) for c, v in d.items()} for b, d in self.camera_scores.items()
-            },
-            "penetration": {k: float(v) for k, v in self.penetration.items()},
-            "iterations": int(self.iterations),
-            "evaluations": int(self.evaluations),
-            "seconds": float(self.seconds),
-            "converged": bool(self.converged),
-            "message": self.message,
-            "stages": [
-                {k: (float(v) if isinstance(v, float | np.floating) else v) for k, v in s.items()}
-                for s in self.stages
-            ],
-            "poses": {k: np.asarray(v, dtype=float).tolist() for k, v in self.poses.items()},
-            "problems": {k: list(v) for k, v in self.problems.items()},
-            "unmeasurable": list(self.unmeasurable),
-        }
-
-
-@dataclass(eq=False)
-class PreparedFrame:
-    """Edge images of one frame, ready for registration.
-
-    Attributes
-    ----------
-    edges : dict of str to (H, W) uint8 array
-        ``F`` per camera (255 on edges).
-    gradients : dict of str to (H, W) float32 array or None
-        Gradient magnitude per camera (the ``"gradient"`` similarity), else None.
-    frame : int or None
-        Frame index, when given to :meth:`FrameRegistrar.prepare`.
-    attenuation : dict of str to (H, W) float32 array or None
-        Negated, windowed, blurred frame per camera (the ``"pathlength"`` similarity).
-    """
-
-    edges: dict[str, np.ndarray]
-    frame: int | None = None
-    gradients: dict[str, np.ndarray] | None = None
-    attenuation: dict[str, np.ndarray] | None = None
 
 
 def _setting(settings: Any, key: str) -> Any:
@@ -394,6 +93,9 @@ class FrameRegistrar:
         back to the options.
     options : RegistrationOptions, optional
         Defaults when omitted.
+    volumes : mapping of str to Volume, optional
+        Each bone's CT (HU, mesh coordinates) for the ``"drr"`` similarity; a bone without
+        one is rendered as its mesh's uniform-density path length.
     """
 
     def __init__(
@@ -403,6 +105,7 @@ class FrameRegistrar:
         *,
         settings: Mapping[str, Any] | None = None,
         options: RegistrationOptions | None = None,
+        volumes: Mapping[str, Volume | None] | None = None,
     ) -> None:
         if not cameras:
             raise InputError("cameras: at least one calibrated camera is needed")
@@ -417,6 +120,13 @@ class FrameRegistrar:
         )
         if self.options.use_penalty and len(self.bones) > 1:
             self.penalty.prepare(list(self.bones.values()))
+            if self.options.penalty_relative:
+                self.penalty.set_reference(list(self.bones.values()))
+        volumes = dict(volumes or {})
+        self.drr = DrrLevels(
+            self.cameras, list(self.bones.values()), [volumes.get(n) for n in self.bones],
+            self.options, {c: _setting(self.settings.get(c), "intensity") for c in self.cameras},
+        )
         self._cache: dict[int, PreparedFrame] = {}
         self._contour_bones = [
             offset_bone(b, self.options.contour_offset_mm) for b in self.bones.values()
@@ -499,9 +209,13 @@ class FrameRegistrar:
         attenuation = None
         if self.options.similarity == "pathlength":
             attenuation = {c: self.attenuation_image(c, images[c]) for c in self.cameras}
+        frames = scales = None
+        if self.options.similarity == "drr":
+            frames = {c: self._checked(c, images[c]) for c in self.cameras}
+            scales = {c: full_scale(images[c]) for c in self.cameras}
         prepared = PreparedFrame(
             edges={c: self.edge_image(c, images[c]) for c in self.cameras}, frame=frame,
-            gradients=gradients, attenuation=attenuation,
+            gradients=gradients, attenuation=attenuation, frames=frames, full_scale=scales,
         )
         if frame is not None:
             if len(self._cache) >= 4:
@@ -518,14 +232,30 @@ class FrameRegistrar:
         return scaled_length(PAPER_MIN_CONTOUR_PX, width)
 
     def similarity(
-        self, prepared: PreparedFrame, initial: list[np.ndarray], *, blur_px: float = 0.0
-    ) -> EdgeSimilarity | PathLengthSimilarity:
+        self, prepared: PreparedFrame, initial: list[np.ndarray], *, blur_px: float = 0.0,
+        coarse: bool = False,
+    ) -> EdgeSimilarity | PathLengthSimilarity | DrrSimilarity | SumSimilarity:
         """Return the similarity term for this frame, its ROIs fixed by the initial poses.
 
         ``blur_px > 0`` blurs ``F`` by that Gaussian sigma (the pyramid's stages; in the
-        ``"pathlength"`` mode it widens the blur of the path-length image).
+        ``"pathlength"`` mode it widens the blur of the path-length image); ``coarse``
+        picks the ``"drr"`` mode's coarse level.
         """
         opt = self.options
+        if opt.similarity == "drr":
+            if prepared.frames is None or prepared.full_scale is None:
+                raise InputError("prepared frame: no frames for the drr similarity")
+            drr = self.drr.similarity(prepared.frames, prepared.full_scale, initial,
+                                      coarse=coarse)
+            if opt.drr_edge_weight <= 0:
+                return drr
+            edges = EdgeSimilarity(
+                prepared.edges, self.cameras, self._contour_bones, initial,
+                min_contour_px=self._min_contour(), dilations=opt.dilations,
+                roi_margin_px=opt.roi_margin_px, roi_margin_frac=opt.roi_margin_frac,
+                antialias=opt.antialias, ramp=opt.dilation_profile == "ramp",
+            )
+            return SumSimilarity([(1.0, drr), (opt.drr_edge_weight, edges)])
         if opt.similarity == "pathlength":
             if prepared.attenuation is None:
                 raise InputError("prepared frame: no attenuation images (prepared in another mode)")
@@ -657,14 +387,27 @@ class FrameRegistrar:
 
         x0 = np.zeros(6 * len(bones))
         initial_objective = -objective(x0)
+        initial_scores = [sim.score(i, tf0[i]) for i in range(len(bones))]
         px_per_mm = self._px_per_mm(centres) if opt.pyramid else 0.0
+        drr = opt.similarity == "drr"
+        coarse_sim: list[Any] = []
+        schedule = list(opt.steps) + [opt.steps[-1]] * (opt.drr_context_rounds - 1 if drr else 0)
         x, stages, its, evals = x0, [], 0, 1
         res = None
-        for k, h in enumerate(opt.steps):
-            last = k == len(opt.steps) - 1
+        for k, h in enumerate(schedule):
+            last = k >= len(opt.steps) - 1
             penalised[0] = use_pen and (opt.penalty_stages == "all" or last)
             blur = opt.pyramid_scale * h * px_per_mm if opt.pyramid else 0.0
-            current[0] = self.similarity(prepared, tf0, blur_px=blur) if blur > 0 else sim
+            if drr and h >= 1.0 and opt.drr_coarse_pixel_mm > 0:
+                if not coarse_sim:
+                    coarse_sim.append(self.similarity(prepared, tf0, coarse=True))
+                current[0] = coarse_sim[0]
+            elif blur > 0:
+                current[0] = self.similarity(prepared, tf0, blur_px=blur)
+            else:
+                current[0] = sim
+            if drr:
+                current[0].set_context(poses_of(x))
             res = fd_bfgs(
                 objective, x, steps=(h,), block_fun=block_objective, block_size=6,
                 max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
@@ -674,16 +417,23 @@ class FrameRegistrar:
             stages += [{**st, "blur_px": blur, "penalty": penalised[0]} for st in res.stages]
         current[0] = sim
         penalised[0] = use_pen
+        tfs = poses_of(x)
+        if drr:
+            sim.set_context(tfs)
         res.x, res.iterations, res.evaluations, res.stages = x, its, evals, stages
         res.fun = objective(x)
-        tfs = poses_of(res.x)
         poses = {n: tfs[i] for i, n in enumerate(names)}
         cam_scores = {n: sim.camera_scores(i, tfs[i]) for i, n in enumerate(names)}
         scores = {n: float(sum(cam_scores[n].values())) for n in names}
-        start_scores = {n: float(sum(sim.camera_scores(i, tf0[i]).values()))
-                        for i, n in enumerate(names)}
+        start_scores = {n: float(initial_scores[i]) for i, n in enumerate(names)}
         problems, unmeasurable = result_problems(before, self.cameras, self.bones, poses,
                                                  start_scores, scores, frame=int(frame))
+        status = {
+            n: bone_status(initial_scores[i], scores[n], cam_scores[n], converged=res.converged,
+                           lost_score=opt.lost_camera_score,
+                           drop_tolerance=opt.score_drop_tolerance)
+            for i, n in enumerate(names)
+        }
         penetration = {}
         for a, b in pairs:
             penetration[f"{names[a]}|{names[b]}"] = penetration_depth(
@@ -696,6 +446,8 @@ class FrameRegistrar:
             converged=res.converged, message=res.message,
             initial_objective=initial_objective, camera_scores=cam_scores, stages=res.stages,
             problems=problems, unmeasurable=unmeasurable,
+            initial_scores=start_scores, bone_status=status,
+            intensity=getattr(sim, "chosen_names", {}),
         )
 
 
@@ -717,8 +469,16 @@ def registrar_from_trial(trial: Any, options: RegistrationOptions | None = None
     if options is None:
         table = (getattr(trial, "options", None) or {}).get("registration", {})
         options = RegistrationOptions.from_mapping(table, source=f"{trial.path}: [registration]")
+    volumes = {}
+    if options.similarity == "drr":
+        from fluorotrack.models.volume import read_bone_volume
+
+        for name, spec in trial.bones.items():
+            if getattr(spec, "volume", None) is not None:
+                volumes[name] = read_bone_volume(spec.volume)
     return FrameRegistrar(
-        trial.cameras, trial.load_bones(), settings=trial.camera_settings, options=options
+        trial.cameras, trial.load_bones(), settings=trial.camera_settings, options=options,
+        volumes=volumes,
     )
 
 
