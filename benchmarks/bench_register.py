@@ -56,9 +56,20 @@ CONFIGS: dict[str, dict] = {
     # RECOMMENDED_SETTINGS of registration.solve: the default of `fluorotrack register`
     "pathlength-penalty-last-tol": {"similarity": "pathlength", "pathlength_sigma": 2.0,
                                     "penalty_stages": "last", "penalty_tolerance_mm": 0.3},
+    # DRRs of each bone's CT (issue 12), penalty relative to the CT arrangement
+    "drr": {"similarity": "drr", "penalty_stages": "last", "penalty_tolerance_mm": 0.3,
+            "penalty_relative": True},
+    "drr-edge": {"similarity": "drr", "drr_edge_weight": 1.0, "penalty_stages": "last",
+                 "penalty_tolerance_mm": 0.3, "penalty_relative": True},
 }
+#: Settings run on the foreign trial (rendered by other code), from its initial poses and
+#: from its truth.
+FOREIGN = ("paper", "paper-no-penalty", "pathlength-penalty-last-tol", "drr", "drr-edge")
+#: Where the foreign trial lies (skipped when absent).
+FOREIGN_TRIAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "foreign-trials" \
+    / "upper4-static"
 #: Settings also run on single-L1 (one bone: no penalty involved).
-SINGLE = ("paper", "gradient-no-penalty", "pathlength")
+SINGLE = ("paper", "gradient-no-penalty", "pathlength", "drr", "drr-edge")
 #: Settings also run on images rendered from the meshes themselves.
 IDEAL = ("paper", "paper-no-penalty", "paper-penalty-last", "paper-penalty-last-tol")
 
@@ -137,30 +148,61 @@ def mesh_images(trial_path: Path, frames: list[int], *, seed: int = 0) -> list[d
     return out
 
 
-def _run(trial_path: Path, settings: dict, frames: list[int] | None,
-         images: list[dict] | None = None) -> dict:
+def bone_volumes(trial) -> dict:
+    """Each bone's CT: the trial's ``volume`` files, else (the project's presets, whose
+    trials do not carry them yet) the real CT cropped around the bone's label, in the
+    meshes' coordinates (the CT's world, as ``fluorotrack mesh`` writes them)."""
+    from fluorotrack.data import VERTEBRAE, fetch_ct
+    from fluorotrack.models.segmentation import mask_from_label
+    from fluorotrack.models.volume import crop_to_mask, read_bone_volume, read_volume
+
+    volumes = {n: read_bone_volume(s.volume) for n, s in trial.bones.items() if s.volume}
+    missing = [n for n in trial.bones if n not in volumes and n in VERTEBRAE]
+    if missing:
+        paths = fetch_ct(quiet=True)
+        ct, labels = read_volume(paths.ct), read_volume(paths.mask)
+        for n in missing:
+            volumes[n] = crop_to_mask(ct, mask_from_label(labels, VERTEBRAE[n]))
+    return volumes
+
+
+def _initial_and_truth(trial) -> tuple[dict, dict]:
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
+
+    initial = trial.root / "initial" / "poses.csv"
+    if not initial.is_file():
+        initial = trial.root / "initial_poses.csv"  # the foreign trials
+    truth = trial.truth or trial.root / "truth" / "poses.csv"
+    return poses_by_bone(read_poses_csv(initial)), poses_by_bone(read_poses_csv(truth))
+
+
+def _run(trial_path: Path, settings: dict, frames: list[int] | None,
+         images: list[dict] | None = None, *, from_truth: bool = False) -> dict:
     from fluorotrack.io.trial import load_trial
-    from fluorotrack.registration.solve import RegistrationOptions, registrar_from_trial
+    from fluorotrack.registration.solve import FrameRegistrar, RegistrationOptions
 
     trial = load_trial(trial_path)
-    initial = poses_by_bone(read_poses_csv(trial.root / "initial" / "poses.csv"))
-    truth = poses_by_bone(read_poses_csv(trial.truth))
+    initial, truth = _initial_and_truth(trial)
+    if from_truth:
+        initial = truth
     options = RegistrationOptions(**settings)
     t0 = time.perf_counter()
-    registrar = registrar_from_trial(trial, options)
+    volumes = bone_volumes(trial) if options.similarity == "drr" else {}
+    registrar = FrameRegistrar(trial.cameras, trial.load_bones(),
+                               settings=trial.camera_settings, options=options, volumes=volumes)
     setup_s = time.perf_counter() - t0
     bones = trial.load_bones()
     names = list(bones)
     frames = list(range(trial.n_frames)) if frames is None else frames
     result: dict[str, dict[int, np.ndarray]] = {b: {} for b in names}
-    seconds, evaluations, iterations, penetration = [], [], [], []
+    seconds, evaluations, iterations, penetration, statuses = [], [], [], [], []
     for k, f in enumerate(frames):
         raw = trial.read_frame(f) if images is None else images[k]
         prepared = registrar.prepare(raw)
         res = registrar.register(prepared, {b: initial[b][f] for b in names}, frame=f)
         for b in names:
             result[b][f] = res.poses[b]
+            statuses.append((f, b, res.status_of(b)))
         seconds.append(res.seconds)
         evaluations.append(res.evaluations)
         iterations.append(res.iterations)
@@ -172,6 +214,8 @@ def _run(trial_path: Path, settings: dict, frames: list[int] | None,
     return {
         "settings": settings,
         "images": "simulator" if images is None else "mesh",
+        "start": "truth" if from_truth else "initial",
+        "status": statuses,
         "frames": len(frames),
         "bones": len(names),
         "image": f"{trial.cameras[next(iter(trial.cameras))].width}x"
@@ -191,7 +235,8 @@ def _table(run: dict) -> str:
     bones = list(run["result"]["bones"])
     head = f"{'':<11}" + "".join(f"{b:>16}" for b in bones)
     lines = [
-        f"-- {run.get('trial', '')} ({run['images']} images) {run['settings']}: "
+        f"-- {run.get('trial', '')} ({run['images']} images, from the {run['start']}) "
+        f"{run['settings']}: "
         f"{run['frames']} frames, {run['image']} px, {run['seconds_per_frame']:.1f} s/frame, "
         f"{run['evaluations_per_second']:.0f} evaluations/s "
         "(result | do-nothing baseline, mean absolute error)",
@@ -220,7 +265,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--single", default=None, help="existing single-L1 trial folder")
     parser.add_argument("--binning", type=int, default=2, help="detector binning (2: 1344 px)")
     parser.add_argument("--frames", type=int, default=None, help="first N frames only")
+    parser.add_argument("--configs", default=None,
+                        help="comma-separated setting names (default: all)")
+    parser.add_argument("--only", default=None,
+                        help="comma-separated parts: spine4,single,mesh,foreign (default: all)")
+    parser.add_argument("--foreign", default=str(FOREIGN_TRIAL), help="foreign trial folder")
     args = parser.parse_args(argv)
+    chosen = set(args.configs.split(",")) if args.configs else set(CONFIGS)
+    parts = set(args.only.split(",")) if args.only else {"spine4", "single", "mesh", "foreign"}
     out: dict = {"runs": []}
     if args.smoke:
         path = _trial("single-L1", 8, 1, args.single)
@@ -233,17 +285,60 @@ def main(argv: list[str] | None = None) -> dict:
     single = _trial("single-L1", args.binning, None, args.single)
     n_spine = _n_frames(spine) if args.frames is None else args.frames
     n_single = _n_frames(single) if args.frames is None else args.frames
-    plan = [(name, "spine4-static", spine, cfg, None) for name, cfg in CONFIGS.items()]
-    plan += [(name, "single-L1", single, CONFIGS[name], None) for name in SINGLE]
-    ideal = mesh_images(spine, list(range(n_spine)))
-    plan += [(name, "spine4-static", spine, CONFIGS[name], ideal) for name in IDEAL]
-    for name, label, path, cfg, images in plan:
+    plan = []
+    if "spine4" in parts:
+        plan += [(name, "spine4-static", spine, cfg, None, False)
+                 for name, cfg in CONFIGS.items() if name in chosen]
+    if "single" in parts:
+        plan += [(name, "single-L1", single, CONFIGS[name], None, False)
+                 for name in SINGLE if name in chosen]
+    if "mesh" in parts:
+        ideal = mesh_images(spine, list(range(n_spine)))
+        plan += [(name, "spine4-static", spine, CONFIGS[name], ideal, False)
+                 for name in IDEAL if name in chosen]
+    foreign = Path(args.foreign)
+    if "foreign" in parts and (foreign / "trial.toml").is_file():
+        for from_truth in (False, True):
+            plan += [(name, "upper4-static", foreign, CONFIGS[name], None, from_truth)
+                     for name in FOREIGN if name in chosen]
+    elif "foreign" in parts:
+        print(f"foreign trial not found at {foreign}: skipped", file=sys.stderr)
+    for name, label, path, cfg, images, from_truth in plan:
         n = n_single if label == "single-L1" else n_spine
-        run = _run(path, cfg, list(range(n)), images)
+        if label == "upper4-static":
+            n = _n_frames(path) if args.frames is None else args.frames
+        run = _run(path, cfg, list(range(n)), images, from_truth=from_truth)
         run["trial"], run["name"] = label, name
         print(_table(run), file=sys.stderr, flush=True)
         out["runs"].append(run)
+    print(_comparison(out["runs"]), file=sys.stderr)
     return _figures(out)
+
+
+def _comparison(runs: list[dict]) -> str:
+    """One line per setting, one column pair per trial and start: pooled mm and deg."""
+    columns = []
+    for run in runs:
+        col = (run["trial"], run["images"], run["start"])
+        if col not in columns:
+            columns.append(col)
+    names = list(dict.fromkeys(run["name"] for run in runs))
+    head = f"{'setting':<28}" + "".join(f"{f'{t} {i} {s}':>36}" for t, i, s in columns)
+    lines = ["mean absolute per-axis error, mm / deg (not ok: bone-frames whose status is "
+             "not ok)", head]
+    for name in names:
+        cells = ""
+        for col in columns:
+            match = [r for r in runs if r["name"] == name
+                     and (r["trial"], r["images"], r["start"]) == col]
+            if not match:
+                cells += f"{'-':>36}"
+                continue
+            r = match[0]["result"]
+            bad = sum(1 for *_, st in match[0].get("status", []) if st != "ok")
+            cells += f"{r['translation_mm']:>14.3f} / {r['rotation_deg']:.3f} (not ok {bad:>2})"
+        lines.append(f"{name:<28}{cells}")
+    return "\n".join(lines)
 
 
 def _n_frames(path: Path) -> int:
@@ -256,6 +351,8 @@ def _figures(out: dict) -> dict:
     figures: dict = {}
     for run in out["runs"]:
         key = f"{run['trial']}.{run['images']}.{run['name']}"
+        if run.get("start") == "truth":
+            key += ".from-truth"
         figures[key] = {
             "translation_mm": run["result"]["translation_mm"],
             "rotation_deg": run["result"]["rotation_deg"],
@@ -264,6 +361,7 @@ def _figures(out: dict) -> dict:
             "seconds_per_frame": run["seconds_per_frame"],
             "evaluations_per_second": run["evaluations_per_second"],
             "bones": run["result"]["bones"],
+            "not_ok": sum(1 for *_, s in run.get("status", []) if s != "ok"),
         }
     return figures
 
