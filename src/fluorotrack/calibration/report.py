@@ -27,6 +27,7 @@ import tomli_w
 from fluorotrack.calibration.solve import CalibrationResult, load_image
 from fluorotrack.geometry.camera import decompose_projection, project_points
 from fluorotrack.imaging.edges import to_8bit
+from fluorotrack.io._files import atomic_path, atomic_write_text
 from fluorotrack.io.mayacam import write_mayacam
 from fluorotrack.io.xmalab import write_dlt_csv
 
@@ -170,8 +171,9 @@ def write_overlay(
             b = _point(uv + [du, dv])
             cv2.line(rgb, a, b, colour, thick, cv2.LINE_AA, _SHIFT)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), rgb):
-        raise OSError(f"{path}: could not write the PNG")
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), rgb):
+            raise OSError(f"{path}: could not write the PNG")
     return path
 
 
@@ -198,7 +200,7 @@ def write_outputs(
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path | list[Path]] = {}
     cams_path = out / "cameras.toml"
-    cams_path.write_text(cameras_toml(result), encoding="utf-8")
+    atomic_write_text(cams_path, cameras_toml(result))
     paths["cameras"] = cams_path
     cams = list(result.cameras.values())
     paths["dlt"] = write_dlt_csv(
@@ -214,7 +216,7 @@ def write_outputs(
     }
     json_path = out / "report.json"
     md_path = out / "report.md"
-    md_path.write_text(report_markdown(result), encoding="utf-8")
+    atomic_write_text(md_path, report_markdown(result))
     paths["report_md"] = md_path
     pngs: list[Path] = []
     if overlays:
@@ -241,6 +243,6 @@ def write_outputs(
                 ))
         summary["outputs"]["overlays"] = [str(p.relative_to(out)) for p in pngs]
     paths["overlays"] = pngs
-    json_path.write_text(json.dumps(summary, indent=1) + "\n", encoding="utf-8")
+    atomic_write_text(json_path, json.dumps(summary, indent=1) + "\n")
     paths["report_json"] = json_path
     return paths

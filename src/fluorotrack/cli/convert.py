@@ -24,6 +24,7 @@ import numpy as np
 
 from fluorotrack.cli._common import emit_json, info
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_write_text
 
 NAME = "convert"
 HELP = "convert poses (poses.csv, .tra, XMALab) and cameras (TOML, XMALab DLT, MayaCam)"
@@ -392,7 +393,7 @@ def _write_cameras(
                 table["trapezoid"] = trapezoids[name].tolist()
             doc["cameras"][name] = table
         args.output.parent.mkdir(parents=True, exist_ok=True)
-        args.output.write_text(dumps_toml(doc), encoding="utf-8")
+        atomic_write_text(args.output, dumps_toml(doc))
         return [args.output]
     if fmt == "xmalab-dlt":
         missing = [n for n, (_, _, h) in selected.items() if h is None]

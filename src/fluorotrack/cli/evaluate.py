@@ -13,6 +13,7 @@ import numpy as np
 
 from fluorotrack.cli._common import console, emit_json, info, progress, to_jsonable
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_write_text, atomic_writer
 
 NAME = "evaluate"
 HELP = "compare a tracked result with truth poses or bead markers; print the error tables"
@@ -175,7 +176,7 @@ def json_clean(obj: Any) -> Any:
 
 
 def _write_frames_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with atomic_writer(path) as fh:
         columns = ["frame", "bone", "status", "dx", "dy", "dz", "theta", "phi", "psi",
                    "distance_mm", "angle_deg"]  # fmt: skip
         writer = csv.DictWriter(fh, columns, lineterminator="\n")
@@ -253,12 +254,10 @@ def evaluate(trial: Any, result: Result, args: argparse.Namespace, out_dir: Path
     if getattr(args, "paper_table", None):
         markdown += "\n" + paper_comparison_markdown(summary, table=args.paper_table)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "evaluation.md").write_text(markdown, encoding="utf-8")
-    (out_dir / "evaluation.csv").write_text(errors_csv(summary), encoding="utf-8")
+    atomic_write_text(out_dir / "evaluation.md", markdown)
+    atomic_write_text(out_dir / "evaluation.csv", errors_csv(summary))
     _write_frames_csv(out_dir / "evaluation_frames.csv", table.rows())
-    (out_dir / "evaluation.json").write_text(
-        json.dumps(json_clean(summary), indent=2), encoding="utf-8"
-    )
+    atomic_write_text(out_dir / "evaluation.json", json.dumps(json_clean(summary), indent=2))
     return Evaluation(summary=summary, table=table, markdown=markdown, truth=truth)
 
 

@@ -11,6 +11,7 @@ from typing import Any
 from fluorotrack.cli._common import emit_json, info, progress
 from fluorotrack.cli.evaluate import json_clean, load_result
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_write_text
 
 NAME = "report"
 HELP = "write joint angles, plots, contour overlays, exports and an index.html for a result"
@@ -226,7 +227,7 @@ def build_report(trial: Any, result: Any, args: argparse.Namespace) -> dict[str,
     }
     if summary is not None:
         written["evaluation"] = summary
-    (out / "report.json").write_text(json.dumps(json_clean(written), indent=2), encoding="utf-8")
+    atomic_write_text(out / "report.json", json.dumps(json_clean(written), indent=2))
     return written
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_write_text
 
 #: The two layouts of the 16 values of a line.
 ORDERS = ("row", "column")
@@ -142,5 +143,5 @@ def write_tra(
         tf[:3, 3] /= float(length_scale)
         values = tf.ravel() if order == "row" else tf.T.ravel()
         lines.append(",".join(repr(float(x)) for x in values))
-    path.write_text("\n".join(lines) + ("\n" if lines else ""), encoding="utf-8")
+    atomic_write_text(path, "\n".join(lines) + ("\n" if lines else ""))
     return path

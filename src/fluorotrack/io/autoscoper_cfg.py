@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path, PureWindowsPath
 
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_write_text
 
 #: Configuration versions this reader knows.
 VERSIONS = ("1.0", "1.1", "1.2")
@@ -305,5 +306,5 @@ def write_autoscoper_cfg(path: str | os.PathLike[str], config: AutoscoperConfig)
     lines.append(f"RenderResolution {config.render_resolution[0]} {config.render_resolution[1]}")
     lines.append("OptimizationOffsets " + " ".join(repr(float(o)) for o in
                                                    config.optimization_offsets))
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path

@@ -27,6 +27,7 @@ import numpy as np
 import tifffile
 
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_path
 
 #: Suffixes of single-frame images accepted in a frame folder.
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".dcm")
@@ -419,5 +420,6 @@ def write_tiff16(path: str | os.PathLike[str], image: np.ndarray) -> Path:
     else:
         raise ValueError(f"{path}: unsupported image dtype {image.dtype}")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tifffile.imwrite(path, data, photometric="minisblack", compression="zlib")
+    with atomic_path(path) as tmp:
+        tifffile.imwrite(tmp, data, photometric="minisblack", compression="zlib")
     return path

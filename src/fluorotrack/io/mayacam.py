@@ -53,6 +53,7 @@ from scipy.spatial.transform import Rotation
 
 from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import Camera, decompose_projection, projection_from_krt
+from fluorotrack.io._files import atomic_write_text
 
 #: Tolerance on ``R^T R - I`` for rotations read from files.
 ROTATION_TOLERANCE = 1e-6
@@ -257,7 +258,7 @@ def write_mayacam(
         lines += [",".join(_fmt(x) for x in row) for row in R]
         lines += ["", "translation"]
         lines += [_fmt(x) for x in t]
-        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        atomic_write_text(path, "\n".join(lines) + "\n")
         return path
     fx, fy, skew = K[0, 0], K[1, 1], K[0, 1]
     exact = abs(fx - fy) <= FOCAL_TOLERANCE * fx and abs(skew) <= FOCAL_TOLERANCE * fx
@@ -284,5 +285,5 @@ def write_mayacam(
     ]
     text = [",".join(_fmt(x) for x in row) for row in rows[:4]]
     text.append(f"{_fmt(scale)},{width},{height}")
-    path.write_text("\n".join(text) + "\n", encoding="utf-8")
+    atomic_write_text(path, "\n".join(text) + "\n")
     return path

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_path, atomic_write_text
 from fluorotrack.models.bone import BoneModel
 
 #: Format string of frame files.
@@ -149,9 +150,10 @@ def write_mesh(path: str | os.PathLike[str], vertices: np.ndarray, faces: np.nda
         data = trimesh.exchange.obj.export_obj(
             mesh, include_normals=False, include_texture=False, digits=10
         )
-        path.write_text(data, encoding="utf-8")
+        atomic_write_text(path, data)
     else:
-        mesh.export(path, file_type=suffix[1:])
+        with atomic_path(path) as tmp:
+            mesh.export(tmp, file_type=suffix[1:])
     return path
 
 
@@ -228,7 +230,7 @@ def write_frame_file(
             raise ValueError(f"{path}: extra key {key!r} would replace a frame-file key")
         doc[key] = value
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n", encoding="utf-8")
+    atomic_write_text(path, json.dumps(doc, indent=2, default=_json_default) + "\n")
     return path
 
 

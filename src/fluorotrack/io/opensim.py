@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_write_text
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,7 @@ def write_mot(
     ]
     lines += ["\t".join(_fmt(x) for x in row) for row in table]
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path
 
 

@@ -28,6 +28,7 @@ from types import TracebackType
 import numpy as np
 
 from fluorotrack.errors import InputError
+from fluorotrack.io._files import atomic_writer
 
 #: Version of the poses.csv contract documented in ``docs/conventions.md``.
 POSES_FORMAT = "fluorotrack-poses/1"
@@ -178,7 +179,7 @@ def write_poses_csv(
                 columns.append(key)
     columns = _check_columns(columns)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8", newline="") as fh:
+    with atomic_writer(path) as fh:
         fh.write(_header_line(columns))
         fh.write(_lines(rows, columns))
     return path

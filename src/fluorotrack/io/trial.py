@@ -23,6 +23,7 @@ import numpy as np
 
 from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import Camera
+from fluorotrack.io._files import atomic_write_text
 from fluorotrack.io.images import FrameSource, open_frames
 from fluorotrack.io.meshes import MESH_SUFFIXES, load_bone_model
 from fluorotrack.io.poses import name_problem
@@ -585,7 +586,7 @@ def write_trial(folder: str | os.PathLike[str], spec: Mapping[str, Any]) -> Path
         doc["format"] = spec["format"]
     text = dumps_toml(doc)
     path = folder / "trial.toml"
-    path.write_text(text, encoding="utf-8")
+    atomic_write_text(path, text)
     load_trial(path)
     return path
 

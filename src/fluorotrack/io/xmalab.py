@@ -45,6 +45,7 @@ import numpy as np
 
 from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import dlt_from_projection, projection_from_dlt
+from fluorotrack.io._files import atomic_writer
 
 #: Column suffixes of one body in XMALab's rigid-body CSV, in file order.
 RIGID_BODY_SUFFIXES = (
@@ -236,7 +237,7 @@ def write_dlt_csv(
         columns.append(dlt_from_projection(projection_to_xmalab(P, h)))
     table = np.column_stack(columns)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8", newline="") as fh:
+    with atomic_writer(path) as fh:
         for row in table:
             fh.write(",".join(repr(float(x)) for x in row) + "\n")
     return path
@@ -368,7 +369,7 @@ def write_rigid_body_csv(
         raise ValueError(f"{path}: every body needs an (F, 4, 4) array with the same F")
     (n,) = n_frames
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8", newline="") as fh:
+    with atomic_writer(path) as fh:
         writer = csv.writer(fh, lineterminator="\n")
         if header:
             cells = ["Frame"] if frame_column else []
@@ -461,7 +462,7 @@ def write_frame_spec(
     if names is not None and len(names) != len(pts):
         raise ValueError(f"{path}: {len(pts)} points but {len(names)} names")
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", encoding="utf-8", newline="") as fh:
+    with atomic_writer(path) as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(["x", "y", "z"] + (["name"] if names is not None else []))
         for i, p in enumerate(pts):

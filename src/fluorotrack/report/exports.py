@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fluorotrack.io._files import atomic_writer
 from fluorotrack.io.autoscoper import write_tra
 from fluorotrack.io.c3d import write_c3d
 from fluorotrack.io.opensim import write_mot
@@ -99,7 +100,7 @@ def write_joints_csv(
     """Write joint angles and translations, one row per joint and frame."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with atomic_writer(path) as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(
             ["joint", "frame", "time_s", "theta_deg", "phi_deg", "psi_deg", "x_mm", "y_mm",
@@ -119,7 +120,7 @@ def write_helical_csv(path: str | os.PathLike[str], joints: Sequence[JointKinema
     """Write the finite helical axes of every joint's frame steps."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with atomic_writer(path) as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(
             ["joint", "frame_from", "frame_to", "angle_deg", "axis_x", "axis_y", "axis_z",

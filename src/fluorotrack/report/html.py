@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fluorotrack.io._files import atomic_write_text
+
 _STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5em auto; max-width: 1400px;
        padding: 0 1em; color: #222; }
@@ -172,5 +174,5 @@ def write_index(path: str | os.PathLike[str], page: Page) -> Path:
         f"<title>{html.escape(page.title)}</title>\n<style>{_STYLE}</style>\n</head>\n"
         "<body>\n" + "\n".join(body) + "\n</body>\n</html>\n"
     )
-    path.write_text(text, encoding="utf-8")
+    atomic_write_text(path, text)
     return path

@@ -22,6 +22,7 @@ import numpy as np
 
 from fluorotrack.geometry.camera import Camera
 from fluorotrack.imaging.edges import PAPER_MIN_CONTOUR_PX, scaled_length, to_8bit, warp_trapezoid
+from fluorotrack.io._files import atomic_path
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.registration.contours import occluding_contour_segments
 from fluorotrack.report.plots import bone_colour
@@ -186,8 +187,9 @@ def write_png(path: str | os.PathLike[str], rgb: np.ndarray) -> Path:
     """Write an RGB uint8 image as PNG; return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-        raise OSError(f"{path}: could not write PNG")
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+            raise OSError(f"{path}: could not write PNG")
     return path
 
 

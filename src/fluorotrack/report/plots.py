@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from fluorotrack.evaluation.errors import ErrorTable, is_failed_status
+from fluorotrack.io._files import atomic_path
 from fluorotrack.report.kinematics import JointKinematics
 
 #: Colours of the bones (matplotlib's tab10), shared with the overlays.
@@ -41,8 +42,9 @@ def save_figure(fig: Figure, base: str | os.PathLike[str]) -> list[Path]:
     base.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
     paths = [base.with_suffix(".png"), base.with_suffix(".svg")]
-    fig.savefig(paths[0], dpi=150)
-    fig.savefig(paths[1])
+    with atomic_path(paths[0]) as png, atomic_path(paths[1]) as svg:
+        fig.savefig(png, dpi=150)
+        fig.savefig(svg)
     return paths
 
 
