@@ -1,4 +1,3 @@
-import contextlib
 import json
 import tomllib
 
@@ -93,9 +92,8 @@ def test_tilted_folder_writes_trapezoid(tilted_folder, tmp_path, capsys):
     ],
 )
 def test_bad_arguments_exit_2_with_one_line(calib_folder, tmp_path, capsys, args, text):
-    with pytest.raises(SystemExit) if args[0] == "--object" else contextlib.nullcontext():
-        rc = main(["calibrate", str(calib_folder), "-o", str(tmp_path / "o"), *args])
-        assert rc == 2
+    rc = main(["calibrate", str(calib_folder), "-o", str(tmp_path / "o"), *args])
+    assert rc == 2  # argparse usage errors too (``--object bar``)
     err = capsys.readouterr().err
     assert text in err
 

@@ -316,3 +316,33 @@ def test_mesh_symlink_without_suffix_is_read(tmp_path):
     (trial / "meshes" / "ellipsoid-mesh").symlink_to("ellipsoid.stl")
     _edit_toml(trial, '"meshes/ellipsoid.stl"', '"meshes/ellipsoid-mesh"')
     assert main(["info", str(trial)]) == 0
+
+
+def test_a_second_run_on_a_folder_in_use_is_refused(tmp_path, capsys):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    code = "import sys; from fluorotrack.cli import main; sys.exit(main(sys.argv[1:]))"
+    first = subprocess.Popen([sys.executable, "-c", code, "track", str(EXAMPLE), "-o", str(out)],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / LOCK_NAME).exists():
+            assert first.poll() is None and time.monotonic() < deadline, "no lock appeared"
+            time.sleep(0.01)
+        first.send_signal(signal.SIGSTOP)  # hold it mid-run, however fast the machine
+        capsys.readouterr()
+        for argv in (["register", str(EXAMPLE), "-o", str(out), "--overwrite"],
+                     ["track", str(EXAMPLE), "-o", str(out), "--resume"],
+                     ["track", str(EXAMPLE), "-o", str(out), "--overwrite"]):
+            assert main(argv) == 2
+            assert f"in use by `fluorotrack track` (pid {first.pid}" in capsys.readouterr().err
+    finally:
+        first.send_signal(signal.SIGCONT)
+        _, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err  # the first run was not disturbed
+    assert len((out / "frames.jsonl").read_text().splitlines()) == 3
+    assert not (out / LOCK_NAME).exists()

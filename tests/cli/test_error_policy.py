@@ -104,3 +104,11 @@ def test_sigterm_exits_2_with_interrupted(tmp_path):
     assert proc.returncode == 2, err
     assert "interrupted by SIGTERM" in err
     assert json.loads(out)["interrupted"] is True
+
+
+def test_usage_error_exits_2_and_answers_json(capsys):
+    assert main(["track", str(EXAMPLE), "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert "fluorotrack track: error: the following arguments are required: -o/--output" in err
+    assert json.loads(out) == {"error": "the following arguments are required: -o/--output",
+                               "file": None}

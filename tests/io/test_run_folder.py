@@ -157,3 +157,15 @@ def test_failed_new_run_leaves_no_owner(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError), RunFolder(tmp_path, "register", {}):
         raise RuntimeError("registration failed")
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_lock_without_hard_links(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def no_links(src, dst):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "link", no_links)
+    with OutputLock(tmp_path, "track"):
+        assert json.loads((tmp_path / LOCK_NAME).read_text())["pid"] == os.getpid()
+        with pytest.raises(InputError, match="in use"):
+            OutputLock(tmp_path, "track").acquire()
+    assert not (tmp_path / LOCK_NAME).exists()

@@ -40,7 +40,5 @@ def test_report_rejects_unknown_joint_bones(synthetic_trial, tmp_path, capsys):
             str(tmp_path / "r")]
     assert main(args + ["--joint", "x=A:Q"]) == 2
     assert "Q is not a bone of the trial" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:  # an argparse usage error
-        main(args + ["--joint", "bad"])
-    assert exc.value.code == 2
+    assert main(args + ["--joint", "bad"]) == 2  # an argparse usage error
     assert "NAME=MOVING:REFERENCE" in capsys.readouterr().err

@@ -24,6 +24,7 @@ from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
+from typing import NoReturn
 
 from fluorotrack import __version__
 from fluorotrack.errors import FluorotrackError, RunInterrupted
@@ -40,9 +41,22 @@ COMMANDS: tuple[str, ...] = (
 )
 
 
+class UsageError(Exception):
+    """A command line argparse rejects (raised instead of exiting, so ``--json`` can answer)."""
+
+    def __init__(self, parser: argparse.ArgumentParser, message: str) -> None:
+        super().__init__(message)
+        self.parser = parser
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(self, message)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Return the top-level parser with every working sub-command."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="fluorotrack",
         description="3D bone kinematics from biplanar X-ray fluoroscopy.",
     )
@@ -136,7 +150,17 @@ def _report(args: argparse.Namespace, message: str, file: str | None,
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (0, 2 for a failure, 1 for a bug)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = parser.parse_args(words)
+    except UsageError as exc:
+        exc.parser.print_usage(sys.stderr)
+        message = " ".join(str(exc).split())
+        sys.stderr.write(f"{exc.parser.prog}: error: {message}\n")
+        if "--json" in words:
+            sys.stdout.write(json.dumps({"error": message, "file": None}) + "\n")
+            sys.stdout.flush()
+        return EXIT_FAILURE
     if getattr(args, "_run", None) is None:
         parser.print_help(sys.stderr)
         return EXIT_FAILURE

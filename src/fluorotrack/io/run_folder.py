@@ -93,6 +93,27 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
+def _create_exclusively(source: Path, target: Path) -> None:
+    """Give ``target`` the content of ``source``; FileExistsError if ``target`` exists.
+
+    A hard link is atomic and never leaves a half-written lock; a file system without hard
+    links gets an exclusive create and one write instead.
+    """
+    try:
+        os.link(source, target)
+        return
+    except FileExistsError:
+        raise
+    except OSError:
+        pass
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    try:
+        os.write(fd, source.read_bytes())
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 class OutputLock:
     """An exclusive lock on an output folder (a context manager).
 
@@ -153,7 +174,7 @@ class OutputLock:
         try:
             for _ in range(3):
                 try:
-                    os.link(tmp, self.path)  # atomic: fails when a lock exists
+                    _create_exclusively(tmp, self.path)
                     return self
                 except FileExistsError:
                     holder = self._holder()
