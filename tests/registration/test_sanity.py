@@ -11,10 +11,8 @@ from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import Camera
 from fluorotrack.io.trial import load_trial
 from fluorotrack.registration.sanity import (
-    SanityRules,
     check_geometry,
     ray_angle_deg,
-    similarity_drop,
 )
 from fluorotrack.registration.solve import RegistrationOptions, registrar_from_trial
 
@@ -70,14 +68,6 @@ def test_bone_outside_every_view_is_fatal_outside_one_is_flagged(tiny):
     one = [p for p in check_geometry(trial.cameras, bones, {"ellipsoid": side})]
     assert [(p.kind, p.fatal) for p in one] == [("outside", False)]
     assert "outside view cam1 " in one[0].reason
-
-
-def test_similarity_drop_rule():
-    assert similarity_drop({"a": 1.6, "b": 1.0}, {"a": 0.2, "b": 0.9}) == {
-        "a": "similarity fell from 1.6 at the start to 0.2 (below 0.5 of the start)"}
-    assert similarity_drop({"a": 0.0}, {"a": 0.0}) == {}
-    assert "a" in similarity_drop({"a": 1.0}, {"a": float("nan")})
-    assert similarity_drop({"a": 1.0}, {"a": 0.7}, rules=SanityRules(similarity_drop=0.8))
 
 
 def test_registration_refuses_parallel_cameras(tiny):

@@ -15,8 +15,9 @@ cameras, the bone models and the poses, before any image is looked at:
   Outside every view the bone cannot be registered (fatal for that bone); outside one view
   its pose rests on the others alone (flagged).
 
-:func:`similarity_drop` flags a registration whose final similarity is far below the one
-it started from. Fatal problems make a caller refuse; others flag a result (never ``ok``).
+Fatal problems make a caller refuse; others flag a result (never ``ok``). A registration
+whose final similarity fell far below its start is the ``worse`` rule of
+:mod:`.bone_status` (one rule, not two).
 """
 
 from __future__ import annotations
@@ -44,13 +45,10 @@ class SanityRules:
         Smallest angle between two cameras' rays at a bone for its depth to be measurable.
     min_source_gap_mm : float
         Smallest distance from a source to a bone's bounding sphere.
-    similarity_drop : float
-        Flag a registration whose final similarity is below this fraction of its start.
     """
 
     min_ray_angle_deg: float = 10.0
     min_source_gap_mm: float = 50.0
-    similarity_drop: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -172,30 +170,6 @@ def check_geometry(
     return problems
 
 
-def similarity_drop(
-    initial: Mapping[str, float], final: Mapping[str, float], *, rules: SanityRules | None = None
-) -> dict[str, str]:
-    """Return ``{bone: reason}`` for bones whose final similarity fell far below the start.
-
-    Parameters
-    ----------
-    initial, final : mapping of str to float
-        Per-bone similarity (``S_i``) at the initial poses and at the result.
-    rules : SanityRules, optional
-        ``similarity_drop`` is the fraction of the start below which a bone is flagged.
-    """
-    rules = rules or SanityRules()
-    out = {}
-    for name, start in initial.items():
-        end = final.get(name)
-        if end is None or not np.isfinite(start) or start <= 0:
-            continue
-        if not np.isfinite(end) or end < rules.similarity_drop * start:
-            out[name] = (f"similarity fell from {start:.3g} at the start to {end:.3g} "
-                         f"(below {rules.similarity_drop:g} of the start)")
-    return out
-
-
 def fatal_message(problems: Sequence[GeometryProblem]) -> str | None:
     """Return one line joining the fatal problems' reasons (None when there is none)."""
     reasons = list(dict.fromkeys(p.reason for p in problems if p.fatal))
@@ -221,8 +195,6 @@ def result_problems(
     cameras: Mapping[str, Camera],
     bones: Mapping[str, BoneModel],
     poses: Mapping[str, np.ndarray],
-    initial_scores: Mapping[str, float],
-    final_scores: Mapping[str, float],
     *,
     frame: int = 0,
     rules: SanityRules | None = None,
@@ -237,8 +209,6 @@ def result_problems(
         As for :func:`check_geometry`.
     poses : mapping of str to (4, 4) array
         The registered poses.
-    initial_scores, final_scores : mapping of str to float
-        Per-bone similarity at the start and at the result (:func:`similarity_drop`).
     frame : int
         Frame index, named in the reasons.
     rules : SanityRules, optional
@@ -260,6 +230,4 @@ def result_problems(
             problems.setdefault(p.bone, []).append(p.reason)
             if p.fatal and p.bone not in unmeasurable:
                 unmeasurable.append(p.bone)
-    for name, reason in similarity_drop(initial_scores, final_scores, rules=rules).items():
-        problems.setdefault(name, []).append(f"{reason} in frame {frame}")
     return problems, unmeasurable

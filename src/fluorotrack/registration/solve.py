@@ -427,7 +427,7 @@ class FrameRegistrar:
         scores = {n: float(sum(cam_scores[n].values())) for n in names}
         start_scores = {n: float(initial_scores[i]) for i, n in enumerate(names)}
         problems, unmeasurable = result_problems(before, self.cameras, self.bones, poses,
-                                                 start_scores, scores, frame=int(frame))
+                                                 frame=int(frame))
         status = {
             n: bone_status(initial_scores[i], scores[n], cam_scores[n], converged=res.converged,
                            lost_score=opt.lost_camera_score,
