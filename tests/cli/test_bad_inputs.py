@@ -346,3 +346,24 @@ def test_a_second_run_on_a_folder_in_use_is_refused(tmp_path, capsys):
     assert first.returncode == 0, err  # the first run was not disturbed
     assert len((out / "frames.jsonl").read_text().splitlines()) == 3
     assert not (out / LOCK_NAME).exists()
+
+
+def test_output_on_a_read_only_file_system(tmp_path, capsys):
+    """As root, permissions do not stop writes; a read-only mount does (skipped if none)."""
+    import subprocess
+
+    mount = tmp_path / "ro"
+    mount.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(mount)],
+                          capture_output=True)
+    if made.returncode != 0:
+        pytest.skip("cannot mount a read-only file system here")
+    try:
+        assert main(_track(EXAMPLE, mount / "run", "--json")) == 2
+        out, err = capsys.readouterr()
+        assert "run: cannot be created (Read-only file system)" in err
+        assert json.loads(out)["error"].endswith("cannot be created (Read-only file system)")
+        assert main(["register", str(EXAMPLE), "-o", str(mount), "--frames", "0"]) == 2
+        assert "ro: cannot write there (Read-only file system)" in capsys.readouterr().err
+    finally:
+        subprocess.run(["umount", str(mount)], check=False)
