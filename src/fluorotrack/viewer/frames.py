@@ -1,0 +1,221 @@
+"""Frames for the browser: windowed to 8 bits, JPEG-encoded, cached and prefetched.
+
+Each view of a frame is read from the trial (:meth:`fluorotrack.io.trial.Trial.read_frame`
+source of that camera), trapezoid-corrected when the camera has a correction (so that it
+matches ``P`` and the contours drawn over it), windowed to 8 bits
+(:func:`fluorotrack.imaging.edges.to_8bit`) with one window per camera for the whole trial,
+so that scrubbing does not flicker (by default the 1st-99th percentile of the region the
+bones cover in the first frame, as the report's overlays do; see
+:func:`bone_region_window`), and encoded by OpenCV (JPEG, quality :data:`JPEG_QUALITY`;
+PNG on request).
+
+Encoded images are kept in a least-recently-used cache bounded in bytes; after a frame is
+asked for, a background thread encodes the next frames in both directions
+(:data:`PREFETCH`) so that scrubbing and playing find them ready.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import cv2
+import numpy as np
+
+from fluorotrack.imaging.edges import to_8bit, warp_trapezoid
+
+#: JPEG quality of the views (OpenCV's 0..100).
+JPEG_QUALITY = 90
+
+#: Frames encoded ahead of (and behind) the last one asked for.
+PREFETCH = 4
+
+#: Default byte budget of the cache of encoded images.
+CACHE_BYTES = 256 * 1024 * 1024
+
+FORMATS = ("jpeg", "png")
+
+
+def bone_region_window(frame: np.ndarray, uv: np.ndarray | None) -> tuple[float, float] | None:
+    """Return the 1st-99th percentile window of the box around projected bone points.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        A (trapezoid-corrected) frame.
+    uv : (N, 2) array or None
+        Projected bone vertices, pixels.
+
+    Returns
+    -------
+    (lo, hi) or None
+        None when the box is empty or flat (then each frame uses its own percentiles).
+    """
+    if uv is None or len(uv) == 0:
+        return None
+    height, width = frame.shape
+    lo = np.clip(np.floor(uv.min(axis=0)), 0, [width - 1, height - 1]).astype(int)
+    hi = np.clip(np.ceil(uv.max(axis=0)) + 1, 1, [width, height]).astype(int)
+    region = np.asarray(frame[lo[1] : hi[1], lo[0] : hi[0]], dtype=np.float64)
+    region = region[np.isfinite(region)]
+    if region.size < 16:
+        return None
+    low, high = np.percentile(region, (1.0, 99.0))
+    return (float(low), float(high)) if high > low else None
+
+
+def encode_view(image: np.ndarray, trapezoid: np.ndarray | None, fmt: str = "jpeg",
+                window: tuple[float, float] | None = None) -> bytes:
+    """Window one raw view to 8 bits and encode it.
+
+    Parameters
+    ----------
+    image : (H, W) array
+        Raw frame of one camera.
+    trapezoid : (3, 3) array or None
+        Raw-to-corrected homography of the camera.
+    fmt : {"jpeg", "png"}
+        Encoding.
+    window : (lo, hi), optional
+        Intensities mapped to 0 and 255 (default: the frame's 0.5th-99.5th percentiles).
+
+    Returns
+    -------
+    bytes
+        The encoded image.
+    """
+    frame = warp_trapezoid(image, trapezoid) if trapezoid is not None else np.asarray(image)
+    gray = to_8bit(frame, window=window)
+    if fmt == "png":
+        ok, buf = cv2.imencode(".png", gray, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    else:
+        ok, buf = cv2.imencode(".jpg", gray, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    if not ok:
+        raise OSError(f"OpenCV could not encode a {fmt} image of shape {gray.shape}")
+    return buf.tobytes()
+
+
+class FrameCache:
+    """Encoded views of a trial's frames, cached and prefetched.
+
+    Parameters
+    ----------
+    trial : Trial
+        The loaded trial (``frames``, ``camera_settings``, ``n_frames``).
+    max_bytes : int, optional
+        Byte budget of the cache.
+    prefetch : int, optional
+        Frames encoded ahead and behind in the background (0: none).
+    windows : mapping of camera name to (lo, hi), optional
+        Grey-level window per camera (absent: each frame's own percentiles).
+    """
+
+    def __init__(self, trial: Any, *, max_bytes: int = CACHE_BYTES,
+                 prefetch: int = PREFETCH,
+                 windows: dict[str, tuple[float, float] | None] | None = None) -> None:
+        self.trial = trial
+        self.windows = dict(windows or {})
+        self.max_bytes = int(max_bytes)
+        self.prefetch = int(prefetch)
+        self._cache: OrderedDict[tuple[int, str, str], bytes] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self._read_lock = threading.Lock()  # frame sources (video, TIFF) are not thread-safe
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="viewer-prefetch")
+        self._pending: set[int] = set()
+        self.hits = 0
+        self.misses = 0
+
+    def _trapezoid(self, camera: str) -> np.ndarray | None:
+        settings = self.trial.camera_settings.get(camera)
+        return getattr(settings, "trapezoid", None)
+
+    def _encode_frame(self, frame: int, fmt: str) -> dict[str, bytes]:
+        with self._read_lock:
+            raw = {c: self.trial.frames[c].read(frame) for c in self.trial.cameras}
+        return {c: encode_view(img, self._trapezoid(c), fmt, self.windows.get(c))
+                for c, img in raw.items()}
+
+    def _store(self, frame: int, fmt: str, views: dict[str, bytes]) -> None:
+        with self._lock:
+            for cam, data in views.items():
+                key = (frame, cam, fmt)
+                if key in self._cache:
+                    continue
+                self._cache[key] = data
+                self._bytes += len(data)
+            while self._bytes > self.max_bytes and len(self._cache) > 1:
+                _, old = self._cache.popitem(last=False)
+                self._bytes -= len(old)
+
+    def cached(self, frame: int, camera: str, fmt: str = "jpeg") -> bytes | None:
+        """Return the encoded view when it is in the cache (and mark it recently used)."""
+        key = (int(frame), camera, fmt)
+        with self._lock:
+            data = self._cache.get(key)
+            if data is not None:
+                self._cache.move_to_end(key)
+            return data
+
+    def get(self, frame: int, camera: str, fmt: str = "jpeg") -> bytes:
+        """Return one encoded view, from the cache or encoded now (both views at once).
+
+        Parameters
+        ----------
+        frame : int
+            Frame index (checked by the caller).
+        camera : str
+            Camera name (checked by the caller).
+        fmt : {"jpeg", "png"}
+            Encoding.
+
+        Returns
+        -------
+        bytes
+        """
+        data = self.cached(frame, camera, fmt)
+        if data is not None:
+            self.hits += 1
+        else:
+            self.misses += 1
+            views = self._encode_frame(frame, fmt)
+            self._store(frame, fmt, views)
+            data = views[camera]
+        if fmt == "jpeg" and self.prefetch > 0:
+            self._schedule(frame)
+        return data
+
+    def _schedule(self, frame: int) -> None:
+        wanted = []
+        for step in range(1, self.prefetch + 1):
+            for k in (frame + step, frame - step):
+                if 0 <= k < self.trial.n_frames:
+                    wanted.append(k)
+        for k in wanted:
+            if all(self.cached(k, c) is not None for c in self.trial.cameras):
+                continue
+            with self._lock:
+                if k in self._pending:
+                    continue
+                self._pending.add(k)
+            self._pool.submit(self._prefetch_one, k)
+
+    def _prefetch_one(self, frame: int) -> None:
+        try:
+            if not all(self.cached(frame, c) is not None for c in self.trial.cameras):
+                self._store(frame, "jpeg", self._encode_frame(frame, "jpeg"))
+        finally:
+            with self._lock:
+                self._pending.discard(frame)
+
+    def clear(self) -> None:
+        """Empty the cache (used by the benchmark to time cold frames)."""
+        with self._lock:
+            self._cache.clear()
+            self._bytes = 0
+
+    def close(self) -> None:
+        """Stop the prefetch thread."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
