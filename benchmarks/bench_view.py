@@ -39,8 +39,9 @@ import numpy as np
 
 def _trial(binning: int, frames: int, given: str | None) -> Path:
     from fluorotrack.data import cache_dir
+    from fluorotrack.pipeline.simulate import simulate_trial
     from fluorotrack.simulate.geometry import BiplaneGeometry
-    from fluorotrack.simulate.trial import SimulationOptions, simulate
+    from fluorotrack.simulate.trial import SimulationOptions
 
     if given:
         return Path(given)
@@ -50,7 +51,7 @@ def _trial(binning: int, frames: int, given: str | None) -> Path:
               flush=True)
         opts = SimulationOptions(preset="spine4-dynamic", frames=frames, calibration=False,
                                  geometry=BiplaneGeometry(binning=binning))
-        simulate(folder, opts)
+        simulate_trial(folder, opts)
     return folder
 
 
