@@ -1,17 +1,23 @@
 """Viewer benchmark: how fast ``fluorotrack view`` shows a new frame (issue 17 acceptance).
 
 A ``spine4-dynamic`` trial at 1344 x 1104 px (binning 2, 8 frames, the truth as result) is
-served by the viewer on loopback and asked over HTTP, as the page asks, for each frame's two
-views (JPEG) and its state (poses and the contours of the 4 vertebrae in both views):
+served by the viewer on loopback. Each frame is asked for as the page asks: its two views
+(JPEG), its state (JSON) and its contours (4 vertebrae x 2 views, packed), the four
+requests at once on four connections:
 
-- ``cold``: a frame never seen before, cache emptied and no prefetch: read both views from
-  disk, window, encode, compute and send the contours. Median and worst over frames and
-  repeats (ms). The acceptance: a new frame within 100 ms.
-- ``scrub``: frames asked one after another every 100 ms (10 frames/s, the page's default
-  playback rate) with the viewer's background prefetch on, the way scrubbing and playing
-  meet them: median and worst ms.
-- ``cached``: a frame asked again (the browser going back).
-- ``contours``: the state request alone (contours of 4 bones x 2 views) and its size.
+- ``browser_cold`` / ``browser_scrub``: the page itself in headless Chromium (when
+  ``/usr/bin/chromium`` and Playwright are there): the time from asking for a frame to the
+  views and contours drawn on the canvases (``viewerState.lastMs``), cache emptied before
+  each frame and prefetch off (cold), or frames one after another every 100 ms with
+  prefetch on (scrub, 10 frames/s = the page's default playback rate). The acceptance: a
+  new frame within 100 ms.
+  Chromium's own cache is disabled (every frame is fetched).
+- ``cold``: the same over plain HTTP from Python (no drawing), cache emptied, no prefetch:
+  read both views from disk, window, encode, compute and pack the contours. The client
+  threads share the server's process (and its GIL), so this is an upper bound.
+- ``scrub_10fps``: HTTP, one frame every 100 ms, prefetch on.
+- ``cached``: HTTP, a frame asked again (the browser going back).
+- ``contours``: the packed contours alone, and their size.
 - Baseline, same run: the report's overlay of the same frame (``report.overlays.
   overlay_frame`` of both views + PNG encoding), what a user has without the viewer;
   ``ratio_cold_to_overlay`` compares them.
@@ -64,13 +70,77 @@ def _get(conn: http.client.HTTPConnection, path: str) -> bytes:
     return body
 
 
-def _frame(conn: http.client.HTTPConnection, k: int, cameras: list[str]) -> tuple[float, int]:
-    """Ask for one frame as the page does; return (ms, bytes of the state)."""
-    t0 = time.perf_counter()
-    for cam in cameras:
-        _get(conn, f"/api/frames/{k}/views/{cam}")
-    state = _get(conn, f"/api/frames/{k}")
-    return (time.perf_counter() - t0) * 1000.0, len(state)
+class _Pages:
+    """Asks for a frame as the page does: every request at once, one connection each."""
+
+    def __init__(self, port: int, cameras: list[str]) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.cameras = cameras
+        self.paths = [*(f"/api/frames/{{k}}/views/{c}" for c in cameras),
+                      "/api/frames/{k}?contours=0", "/api/frames/{k}/contours"]
+        self.conns = [http.client.HTTPConnection("127.0.0.1", port, timeout=120)
+                      for _ in self.paths]
+        self.pool = ThreadPoolExecutor(max_workers=len(self.paths))
+
+    def frame(self, k: int) -> tuple[float, int]:
+        """Return (ms until every answer is in, bytes of the packed contours)."""
+        t0 = time.perf_counter()
+        futures = [self.pool.submit(_get, conn, path.format(k=k))
+                   for conn, path in zip(self.conns, self.paths, strict=True)]
+        bodies = [f.result() for f in futures]
+        return (time.perf_counter() - t0) * 1000.0, len(bodies[-1])
+
+    def close(self) -> None:
+        self.pool.shutdown()
+        for conn in self.conns:
+            conn.close()
+
+
+def _browser(session, url: str, n: int, repeats: int) -> dict | None:
+    """Time the page itself in headless Chromium; None when there is no browser."""
+    chromium = Path("/usr/bin/chromium")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        return None
+    if not chromium.exists():
+        return None
+    args = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+            "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+    out = {}
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(chromium), args=args)
+        page = browser.new_page(viewport={"width": 1600, "height": 1000})
+        cdp = page.context.new_cdp_session(page)
+        cdp.send("Network.setCacheDisabled", {"cacheDisabled": True})  # every frame is new
+        page.goto(url + "/")
+        page.wait_for_selector("body[data-ready='1']", timeout=120000)
+
+        def show(k: int) -> float:
+            page.evaluate(f"showFrame({k})")
+            page.wait_for_function(f"document.body.dataset.shownFrame === '{k}'",
+                                   timeout=60000)
+            return float(page.evaluate("viewerState.lastMs"))
+
+        for mode, prefetch in (("cold", 0), ("scrub", 4)):
+            session.frames.prefetch = prefetch
+            times = []
+            for _ in range(repeats):
+                session.frames.clear()
+                page.evaluate("showFrame(0)")  # JS side: any frame but the next
+                page.wait_for_function("document.body.dataset.shownFrame === '0'")
+                for k in range(1, n):
+                    if mode == "cold":
+                        session.frames.clear()
+                    t0 = time.perf_counter()
+                    times.append(show(k))
+                    if mode == "scrub":
+                        time.sleep(max(0.0, 0.1 - (time.perf_counter() - t0)))
+            out[f"browser_{mode}"] = _stats(times)
+        browser.close()
+    session.frames.prefetch = 0
+    return out
 
 
 def _stats(values: list[float]) -> dict:
@@ -105,30 +175,40 @@ def main(argv: list[str] | None = None) -> dict:
         out: dict = {"trial": str(folder), "image_size": size, "frames": n,
                      "bones": len(session.bones)}
         with RunningServer(session) as server:
-            conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=120)
-            _frame(conn, 0, cameras)  # warm-up: numba kernels, first encodes
-            cold, state_bytes = [], []
+            pages = _Pages(server.port, cameras)
+            pages.frame(0)  # warm-up: numba kernels, first encodes
+            cold, packed = [], []
             for _ in range(repeats):
                 for k in range(n):
                     session.frames.clear()
-                    ms, nbytes = _frame(conn, k, cameras)
+                    ms, nbytes = pages.frame(k)
                     cold.append(ms)
-                    state_bytes.append(nbytes)
-            cached = [_frame(conn, k, cameras)[0] for k in range(n)]
-            t_state = []
+                    packed.append(nbytes)
+            cached = []
+            for k in range(n):
+                pages.frame(k)  # fill the cache
+                cached.append(pages.frame(k)[0])
+            conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=120)
+            t_contours = []
             for k in range(n):
                 t0 = time.perf_counter()
-                _get(conn, f"/api/frames/{k}")
-                t_state.append((time.perf_counter() - t0) * 1000.0)
+                _get(conn, f"/api/frames/{k}/contours")
+                t_contours.append((time.perf_counter() - t0) * 1000.0)
+            conn.close()
             session.frames.prefetch = 4
             scrub = []
             for _ in range(repeats):
                 session.frames.clear()
                 for k in range(n):
                     t0 = time.perf_counter()
-                    scrub.append(_frame(conn, k, cameras)[0])
+                    scrub.append(pages.frame(k)[0])
                     time.sleep(max(0.0, 0.1 - (time.perf_counter() - t0)))
-            conn.close()
+            session.frames.prefetch = 0
+            pages.close()
+            if not args.smoke:
+                browser = _browser(session, server.url, n, repeats)
+                if browser is not None:
+                    out.update(browser)
         session.close()
         overlay = []
         for k in range(n):
@@ -144,19 +224,22 @@ def main(argv: list[str] | None = None) -> dict:
         out["cold"] = _stats(cold)
         out["scrub_10fps"] = _stats(scrub)
         out["cached"] = _stats(cached)
-        out["contours"] = {**_stats(t_state), "state_kb": float(np.mean(state_bytes)) / 1024}
+        out["contours"] = {**_stats(t_contours), "packed_kb": float(np.mean(packed)) / 1024}
         out["overlay_baseline"] = _stats(overlay)
         out["ratio_cold_to_overlay"] = out["cold"]["median_ms"] / out["overlay_baseline"][
             "median_ms"]
-        out["within_100ms_cold"] = bool(out["cold"]["median_ms"] <= 100.0)
+        headline = out.get("browser_cold", out["cold"])
+        out["within_100ms_cold"] = bool(headline["median_ms"] <= 100.0)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(f"viewer, {size} px, {n} frames, {out['bones']} bones (ms: median / worst)",
           file=sys.stderr)
-    for key in ("cold", "scrub_10fps", "cached", "contours", "overlay_baseline"):
-        print(f"  {key:17s} {out[key]['median_ms']:8.1f} / {out[key]['max_ms']:8.1f}",
-              file=sys.stderr)
-    print(f"  state (contours) {out['contours']['state_kb']:.0f} kB per frame; cold / overlay "
+    for key in ("browser_cold", "browser_scrub", "cold", "scrub_10fps", "cached", "contours",
+                "overlay_baseline"):
+        if key in out:
+            print(f"  {key:17s} {out[key]['median_ms']:8.1f} / {out[key]['max_ms']:8.1f}",
+                  file=sys.stderr)
+    print(f"  packed contours {out['contours']['packed_kb']:.0f} kB per frame; cold / overlay "
           f"= {out['ratio_cold_to_overlay']:.2f}", file=sys.stderr)
     return out
 

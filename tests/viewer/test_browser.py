@@ -89,7 +89,7 @@ def test_nudge_moves_the_contour_then_register_from_here(page, quick_session, sc
     page.locator("#step-mm").fill("3")
     colour = page.evaluate("viewerState.meta.bones[2].colour")
     before = np.argwhere(_colour_mask(_canvas_pixels(page, "cam1"), colour)).mean(axis=0)
-    old = page.evaluate("viewerState.fs.contours.cam1.L1.slice(0, 4)")
+    old = page.evaluate("Array.from(viewerState.fs.contours.cam1.L1.slice(0, 4))")
     page.locator("#nudges button[data-axis='tz'][data-sign='1']").click()
     page.wait_for_function(f"viewerState.fs.contours.cam1.L1[0] !== {old[0]}"
                            f" || viewerState.fs.contours.cam1.L1[1] !== {old[1]}")

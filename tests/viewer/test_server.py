@@ -94,6 +94,21 @@ def test_meta_frames_views_and_series(client, session):
     assert client.get("/static/viewer.js").status_code == 200
 
 
+def test_packed_contours_hold_the_same_segments_as_the_json(client, session):
+    packed = client.get("/api/frames/1/contours")
+    assert packed.headers["content-type"] == "application/octet-stream"
+    state = client.get("/api/frames/1").json()
+    assert "contours" not in client.get("/api/frames/1?contours=0").json()
+    data, offset = packed.content, 0
+    for cam in ("cam1", "cam2"):
+        for bone in session.bones:
+            n = int(np.frombuffer(data, "<u4", 1, offset)[0])
+            values = np.frombuffer(data, "<f4", n, offset + 4)
+            offset += 4 + 4 * n
+            np.testing.assert_allclose(values, state["contours"][cam][bone], atol=0.006)
+    assert offset == len(data)
+
+
 def test_nudge_over_http_returns_the_moved_contour(client):
     before = client.get("/api/frames/0").json()["contours"]["cam1"]["L2"]
     after = client.post("/api/nudge", json={"frame": 0, "bone": "L2", "axis": "ry",

@@ -18,10 +18,12 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
+from functools import lru_cache
 from typing import Any
 
 import cv2
+import numba
 import numpy as np
 
 from fluorotrack.imaging.edges import to_8bit, warp_trapezoid
@@ -66,6 +68,50 @@ def bone_region_window(frame: np.ndarray, uv: np.ndarray | None) -> tuple[float,
     return (float(low), float(high)) if high > low else None
 
 
+@lru_cache(maxsize=16)
+def _lut(dtype: str, lo: float, hi: float) -> np.ndarray:
+    """Look-up table of :func:`~fluorotrack.imaging.edges.to_8bit` for every 8/16-bit value."""
+    values = np.arange(np.iinfo(np.dtype(dtype)).max + 1, dtype=np.float32)
+    scaled = (values - np.float32(lo)) * np.float32(255.0 / (hi - lo))
+    return np.clip(np.rint(scaled), 0, 255).astype(np.uint8)
+
+
+def window_8bit(frame: np.ndarray, window: tuple[float, float] | None) -> np.ndarray:
+    """Window a frame to ``uint8`` exactly as :func:`~fluorotrack.imaging.edges.to_8bit`.
+
+    8- and 16-bit frames go through a look-up table applied by a numba kernel (2 ms at
+    1344 x 1104 px instead of about 60 ms of float arithmetic on this machine); other types
+    use ``to_8bit``.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        The frame.
+    window : (lo, hi) or None
+        Intensities mapped to 0 and 255 (None: the frame's 0.5th-99.5th percentiles).
+
+    Returns
+    -------
+    (H, W) array of uint8
+    """
+    frame = np.asarray(frame)
+    if (window is None or frame.dtype not in (np.uint8, np.uint16)
+            or not float(window[1]) > float(window[0])):
+        return to_8bit(frame, window=window)
+    lut = _lut(frame.dtype.str, float(window[0]), float(window[1]))
+    out = np.empty(frame.shape, dtype=np.uint8)
+    _apply_lut(np.ascontiguousarray(frame), lut, out)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _apply_lut(image: np.ndarray, lut: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover
+    height, width = image.shape
+    for i in range(height):
+        for j in range(width):
+            out[i, j] = lut[image[i, j]]
+
+
 def encode_view(image: np.ndarray, trapezoid: np.ndarray | None, fmt: str = "jpeg",
                 window: tuple[float, float] | None = None) -> bytes:
     """Window one raw view to 8 bits and encode it.
@@ -87,7 +133,7 @@ def encode_view(image: np.ndarray, trapezoid: np.ndarray | None, fmt: str = "jpe
         The encoded image.
     """
     frame = warp_trapezoid(image, trapezoid) if trapezoid is not None else np.asarray(image)
-    gray = to_8bit(frame, window=window)
+    gray = window_8bit(frame, window)
     if fmt == "png":
         ok, buf = cv2.imencode(".png", gray, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     else:
@@ -125,6 +171,7 @@ class FrameCache:
         self._read_lock = threading.Lock()  # frame sources (video, TIFF) are not thread-safe
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="viewer-prefetch")
         self._pending: set[int] = set()
+        self._inflight: dict[tuple[int, str], Future] = {}
         self.hits = 0
         self.misses = 0
 
@@ -180,12 +227,37 @@ class FrameCache:
             self.hits += 1
         else:
             self.misses += 1
-            views = self._encode_frame(frame, fmt)
-            self._store(frame, fmt, views)
-            data = views[camera]
+            data = self._views(frame, fmt)[camera]
         if fmt == "jpeg" and self.prefetch > 0:
             self._schedule(frame)
         return data
+
+    def _views(self, frame: int, fmt: str) -> dict[str, bytes]:
+        """Encode a frame's views once, however many requests ask for them at the same time.
+
+        The page asks for both views at once; the first request encodes both and the
+        others (and a prefetch of the same frame) wait for that result.
+        """
+        key = (int(frame), fmt)
+        with self._lock:
+            future = self._inflight.get(key)
+            owner = future is None
+            if owner:
+                future = Future()
+                self._inflight[key] = future
+        if not owner:
+            return future.result()
+        try:
+            views = self._encode_frame(frame, fmt)
+            self._store(frame, fmt, views)
+            future.set_result(views)
+            return views
+        except BaseException as exc:
+            future.set_exception(exc)
+            raise
+        finally:
+            with self._lock:
+                del self._inflight[key]
 
     def _schedule(self, frame: int) -> None:
         wanted = []
@@ -205,7 +277,7 @@ class FrameCache:
     def _prefetch_one(self, frame: int) -> None:
         try:
             if not all(self.cached(frame, c) is not None for c in self.trial.cameras):
-                self._store(frame, "jpeg", self._encode_frame(frame, "jpeg"))
+                self._views(frame, "jpeg")
         finally:
             with self._lock:
                 self._pending.discard(frame)

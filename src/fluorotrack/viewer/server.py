@@ -9,9 +9,13 @@ Routes (JSON unless said otherwise; every request body is a JSON object sent wit
 ``GET /api/meta``                           trial, cameras, bones, frame count, files
 ``GET /api/series``                         scores, statuses, joint angles, flagged frames
 ``GET /api/frames/K``                       poses, statuses, scores, contours of frame K
+                                            (``?contours=0``: without the contours)
+``GET /api/frames/K/contours``              the contours packed (``ViewerSession.
+                                            contour_bytes``), as the page asks for them
 ``GET /api/frames/K/views/CAMERA``          the view as JPEG (``?format=png``: PNG)
 ``GET /api/frames/K/landmarks/BONE``        the bone's landmark candidates projected
-``POST /api/nudge``                         ``{frame, bone, axis, amount}`` -> frame state
+``POST /api/nudge``                         ``{frame, bone, axis, amount[, contours]}``
+                                            -> frame state
 ``POST /api/register``                      ``{frame}`` -> ``{job}`` (background)
 ``POST /api/track``                         ``{frame, direction: forward|backward}``
 ``GET /api/jobs/ID``, ``POST .../cancel``   a background run's state; stop it
@@ -161,7 +165,13 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
         return JSONResponse(session.series())
 
     async def frame_state(request: Request) -> Response:
-        return JSONResponse(session.frame_state(frame_of(request.path_params["frame"])))
+        k = frame_of(request.path_params["frame"])
+        with_contours = request.query_params.get("contours", "1") != "0"
+        return JSONResponse(session.frame_state(k, contours=with_contours))
+
+    async def contours(request: Request) -> Response:
+        k = frame_of(request.path_params["frame"])
+        return Response(session.contour_bytes(k), media_type="application/octet-stream")
 
     def view(request: Request) -> Response:  # sync: runs in the thread pool (decoding)
         k = frame_of(request.path_params["frame"])
@@ -189,7 +199,8 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
         if abs(amount) > MAX_NUDGE:
             raise _error(400, f"amount: at most {MAX_NUDGE} mm or degrees per nudge")
         try:
-            return JSONResponse(session.nudge(k, bone, axis, amount))
+            return JSONResponse(session.nudge(k, bone, axis, amount,
+                                              contours=doc.get("contours", True) is not False))
         except LookupError as exc:
             raise _error(409, str(exc)) from None
 
@@ -269,6 +280,7 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
         Route("/api/meta", meta),
         Route("/api/series", series),
         Route("/api/frames/{frame}", frame_state),
+        Route("/api/frames/{frame}/contours", contours),
         Route("/api/frames/{frame}/views/{camera}", view),
         Route("/api/frames/{frame}/landmarks/{bone}", landmarks),
         Route("/api/nudge", nudge, methods=["POST"]),

@@ -221,8 +221,17 @@ class ViewerSession:
             out[cam_name] = per
         return out
 
-    def frame_state(self, frame: int) -> dict[str, Any]:
-        """Poses, statuses, scores and contours of every bone in one frame."""
+    def frame_state(self, frame: int, *, contours: bool = True) -> dict[str, Any]:
+        """Return poses, statuses, scores and (optionally) contours of every bone in a frame.
+
+        Parameters
+        ----------
+        frame : int
+            Frame index.
+        contours : bool
+            Include ``contours`` (:meth:`contours`); the page asks for them in binary
+            (:meth:`contour_bytes`) instead.
+        """
         with self._lock:
             bones: dict[str, Any] = {}
             poses: dict[str, np.ndarray] = {}
@@ -236,9 +245,39 @@ class ViewerSession:
                 }
                 if tf is not None:
                     poses[name] = tf
-            return {"frame": int(frame), "bones": bones, "contours": self.contours(poses)}
+            state: dict[str, Any] = {"frame": int(frame), "bones": bones}
+            if contours:
+                state["contours"] = self.contours(poses)
+            return state
 
-    def nudge(self, frame: int, bone: str, axis: str, amount: float) -> dict[str, Any]:
+    def contour_bytes(self, frame: int) -> bytes:
+        """Return the frame's contours packed for the page (little-endian).
+
+        For each camera, then each bone, in trial order: a ``uint32`` count ``n`` of values,
+        then ``n`` ``float32`` values ``u0, v0, u1, v1, ...`` (4 per segment, pixels);
+        ``n = 0`` for a bone without a pose.
+        """
+        with self._lock:
+            poses = {}
+            for name in self.bones:
+                tf, _ = self.pose_for_edit(frame, name)
+                if tf is not None:
+                    poses[name] = tf
+            parts = []
+            for camera in self.trial.cameras.values():
+                for name, model in self.bones.items():
+                    if name in poses:
+                        seg = occluding_contour_segments(model, poses[name], camera,
+                                                         min_length=self.min_contour_px)
+                        values = np.asarray(seg, dtype="<f4").reshape(-1)
+                    else:
+                        values = np.zeros(0, dtype="<f4")
+                    parts.append(np.array([values.size], dtype="<u4").tobytes())
+                    parts.append(values.tobytes())
+            return b"".join(parts)
+
+    def nudge(self, frame: int, bone: str, axis: str, amount: float, *,
+              contours: bool = True) -> dict[str, Any]:
         """Nudge a bone in ``frame`` and write it to the result (status ``corrected``).
 
         Parameters
@@ -251,6 +290,8 @@ class ViewerSession:
             One of :data:`NUDGE_AXES`.
         amount : float
             mm or degrees.
+        contours : bool
+            Include the contours in the returned state.
 
         Returns
         -------
@@ -264,7 +305,7 @@ class ViewerSession:
             new = nudge_pose(tf, self.bones[bone].tf_model_anat, axis, amount)
             self.result.replace([PoseRow(frame, bone, new, {"score": float("nan"),
                                                             "status": CORRECTED})], "nudge")
-            return self.frame_state(frame)
+            return self.frame_state(frame, contours=contours)
 
     def _start_poses(self, frame: int) -> dict[str, np.ndarray]:
         poses = {}

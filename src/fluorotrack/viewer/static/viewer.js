@@ -22,6 +22,31 @@ async function api(path, body) {
   return doc;
 }
 
+async function contours(k) {  // ViewerSession.contour_bytes: per camera, per bone
+  const resp = await fetch(`/api/frames/${k}/contours`);
+  if (!resp.ok) throw new Error(`contours of frame ${k}: ${resp.status}`);
+  const buf = await resp.arrayBuffer();
+  const dv = new DataView(buf);
+  const out = {};
+  let off = 0;
+  for (const cam of S.meta.cameras) {
+    out[cam.name] = {};
+    for (const bone of S.meta.bones) {
+      const n = dv.getUint32(off, true);
+      off += 4;
+      out[cam.name][bone.name] = new Float32Array(buf, off, n);
+      off += 4 * n;
+    }
+  }
+  return out;
+}
+
+async function frameState(k) {  // poses, statuses, scores and contours of frame k
+  const [fs, c] = await Promise.all([api(`/api/frames/${k}?contours=0`), contours(k)]);
+  fs.contours = c;
+  return fs;
+}
+
 function loadImage(src) {
   const img = new Image();
   img.src = src;
@@ -157,7 +182,7 @@ async function showFrame(k) {
   drawPlots();
   const images = Promise.all(S.views.map(
     (v) => loadImage(`/api/frames/${k}/views/${encodeURIComponent(v.cam.name)}`)));
-  const state = api(`/api/frames/${k}`);
+  const state = frameState(k);
   const projected = S.selected && $("pick-mode").checked
     ? api(`/api/frames/${k}/landmarks/${encodeURIComponent(S.selected)}`) : null;
   let imgs, fs, proj;
@@ -180,7 +205,7 @@ async function showFrame(k) {
 }
 
 async function refreshFrame() {  // same frame, new poses (after a nudge or a job)
-  const fs = await api(`/api/frames/${S.frame}`);
+  const fs = await frameState(S.frame);
   if (fs.frame !== S.frame) return;
   S.fs = fs;
   if (S.selected && $("pick-mode").checked) {
@@ -274,7 +299,9 @@ async function nudge(axis, sign) {
   const step = Number(axis[0] === "t" ? $("step-mm").value : $("step-deg").value);
   const frame = S.frame;
   try {
-    const fs = await api("/api/nudge", {frame, bone: S.selected, axis, amount: sign * step});
+    const fs = await api("/api/nudge", {frame, bone: S.selected, axis, amount: sign * step,
+      contours: false});
+    fs.contours = await contours(frame);
     if (fs.frame === S.frame) { S.fs = fs; drawAll(); updateBoneTable(); }
     scheduleSeries();
   } catch (err) { $("job").textContent = err.message; }
