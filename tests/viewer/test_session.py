@@ -138,3 +138,18 @@ def test_track_from_here_backward_writes_the_frames_it_tracked(quick_session, re
     replaced = (result_dir / "poses.replaced.csv").read_text()
     assert replaced.count(",track,") == len(tracked)
     assert (result_dir / ".viewer-runs" / "track-1-backward" / "frames.jsonl").is_file()
+
+
+@pytest.mark.slow
+def test_the_result_folder_is_locked_while_viewed(session, viewer_trial, result_dir):
+    from fluorotrack.errors import InputError
+    from fluorotrack.io.run_folder import LOCK_NAME, OutputLock
+    from fluorotrack.viewer.session import ViewerSession
+
+    assert (result_dir / LOCK_NAME).is_file()
+    with pytest.raises(InputError, match="in use by `fluorotrack view`"):
+        OutputLock(result_dir, "track").acquire()  # what register / track would meet
+    session.close()
+    assert not (result_dir / LOCK_NAME).exists()
+    again = ViewerSession(viewer_trial, result_dir, prefetch=0)
+    again.close()

@@ -33,6 +33,7 @@ from fluorotrack.geometry.transforms import (
 from fluorotrack.imaging.edges import PAPER_MIN_CONTOUR_PX, scaled_length, warp_trapezoid
 from fluorotrack.io.picks import Pick, read_picks_csv, write_picks_csv
 from fluorotrack.io.poses import PoseRow
+from fluorotrack.io.run_folder import OutputLock, prepare_output_folder
 from fluorotrack.io.trial import load_trial
 from fluorotrack.registration.contours import occluding_contour_segments
 from fluorotrack.report.kinematics import relative_kinematics
@@ -116,7 +117,9 @@ class ViewerSession:
     trial_path : path-like
         Trial folder or its trial.toml.
     result_dir : path-like, optional
-        Result folder (``poses.csv``); default ``TRIAL/viewer-result``.
+        Result folder (``poses.csv``); default ``TRIAL/viewer-result``. It is locked
+        (:class:`fluorotrack.io.run_folder.OutputLock`, command ``view``) until
+        :meth:`close`, so that no ``register`` / ``track`` run writes it meanwhile.
     picks_path : path-like, optional
         Where landmark picks are written; default ``RESULT/picks.csv``.
     prefetch : int, optional
@@ -130,6 +133,7 @@ class ViewerSession:
         self.bones = self.trial.load_bones()
         self.colours = {name: bone_colour(i) for i, name in enumerate(self.bones)}
         folder = Path(result_dir) if result_dir is not None else self.trial.root / DEFAULT_RESULT
+        prepare_output_folder(folder)
         self.result = EditableResult(folder, list(self.bones))
         self.frames = FrameCache(self.trial, prefetch=prefetch, windows=self._windows())
         self.compute = Computations(self.trial)
@@ -140,6 +144,8 @@ class ViewerSession:
         self._lock = threading.RLock()
         width = max(c.width for c in self.trial.cameras.values())
         self.min_contour_px = scaled_length(PAPER_MIN_CONTOUR_PX, width)
+        # the viewer writes the result: no register/track run may write it meanwhile
+        self._lock_file = OutputLock(folder, "view").acquire()
 
     def _windows(self) -> dict[str, tuple[float, float] | None]:
         """Grey-level window per camera: the bones' region in the first frame."""
@@ -166,9 +172,10 @@ class ViewerSession:
         return [self.trial.root.resolve(), self.result.folder.resolve()]
 
     def close(self) -> None:
-        """Stop background threads."""
+        """Stop background threads and release the result folder's lock."""
         self.jobs.close()
         self.frames.close()
+        self._lock_file.release()
 
     # -- description -----------------------------------------------------------------------
     def meta(self) -> dict[str, Any]:
