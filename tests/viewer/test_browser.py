@@ -131,3 +131,16 @@ def test_pick_a_landmark_in_both_views(page, quick_session):
     assert cam1.uv[1] == pytest.approx(0.5 * 276 - 0.5, abs=1.5)
     np.testing.assert_allclose(cam1.model_point, quick_session.landmark_candidates("T12")["+z"])
     assert page.locator("#picks li").count() == 2
+
+
+def test_track_backward_from_the_first_frame(page, quick_session):
+    page.keyboard.press("Home")
+    page.wait_for_function("document.body.dataset.shownFrame === '0'")
+    page.locator("#track-back").click()  # frame 0 backward: one frame, registered again
+    page.wait_for_function("document.body.dataset.jobDone === '1'", timeout=600000)
+    assert page.evaluate("document.body.dataset.jobState") == "done"
+    assert "track backward from frame 0: done" in page.locator("#job").inner_text()
+    rows = {(r.frame, r.bone): r for r in read_poses_csv(quick_session.result.path)}
+    tracked = [b for b in quick_session.bones if rows[(0, b)].extra.get("predictor") == "initial"]
+    assert tracked, "no row of frame 0 came from the tracking run"
+    assert rows[(1, "T11")].extra.get("predictor", "") == ""  # frame 1 untouched
