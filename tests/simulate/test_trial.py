@@ -8,7 +8,7 @@ from fluorotrack.cli import main
 from fluorotrack.io.poses import read_poses_csv
 from fluorotrack.io.trial import load_trial
 from fluorotrack.io.xmalab import read_frame_spec
-from fluorotrack.simulate.trial import outline_mask
+from fluorotrack.simulate.outputs import outline_mask
 
 pytestmark = pytest.mark.slow
 
@@ -97,3 +97,24 @@ def test_cli_bad_input(tmp_path, capsys):
     assert main(["simulate", "--preset", "spine4-static", "-o", str(tmp_path),
                  "--frames", "0"]) == 2
     assert "--frames" in capsys.readouterr().err
+
+
+def test_every_bone_has_its_ct_volume_on_its_mesh(static_trial, volume_checks):
+    """``volumes/<bone>.nii.gz``: the plain CT (HU, CT grid), the mesh on the bone in it."""
+    trial = load_trial(static_trial)
+    for name, bone in trial.bones.items():
+        assert bone.volume == static_trial / "volumes" / f"{name}.nii.gz"
+        inside, outside = volume_checks.boundary_contrast(bone.volume, bone.mesh, 1.0)
+        contrast = inside - outside
+        assert np.nanmedian(contrast) > 200.0 and np.nanmean(contrast > 50.0) > 0.85
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--preset", "spine4-static-real", "--photons", "1e4"], "--photons: does not apply"),
+    (["--preset", "spine4-dynamic-real", "--fov", "limb"], "--fov: does not apply"),
+    (["--preset", "spine4-static", "--bits", "8"], "--bits: only for the -real presets"),
+])
+def test_cli_real_preset_options(tmp_path, capsys, argv, message):
+    assert main(["simulate", *argv, "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1

@@ -52,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="unattenuated quanta per pixel (default 2e4)")
     parser.add_argument("--bone-gain", type=float, default=None,
                         help="factor on bone attenuation above 150 HU (default 3)")
+    parser.add_argument("--bits", type=int, choices=(8, 16), default=None,
+                        help="bit depth of the frames of a -real preset (default 16)")
     parser.add_argument("--no-calibration", action="store_true",
                         help="skip the calibration folder")
     parser.add_argument("--meshes", type=Path, default=None,
@@ -66,6 +68,7 @@ MAX_FRAMES = 5000
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from fluorotrack.pipeline.simulate import simulate_trial
+    from fluorotrack.simulate.presets import get_preset
     from fluorotrack.simulate.trial import SimulationOptions, n_steps, with_overrides
 
     if args.frames is not None and not 1 <= args.frames <= MAX_FRAMES:
@@ -90,6 +93,17 @@ def run(args: argparse.Namespace) -> int:
         overrides["bone_gain"] = args.bone_gain
     if args.meshes is not None:
         overrides["meshes"] = str(args.meshes)
+    realistic = get_preset(args.preset).realistic
+    if realistic:
+        for flag, value in (("--photons", args.photons), ("--bone-gain", args.bone_gain),
+                            ("--fov", args.fov)):
+            if value is not None:
+                raise InputError(f"{flag}: does not apply to {args.preset} (its field is the "
+                                 "thorax, its contrast and noise physical, drawn by --seed)")
+    if args.bits is not None:
+        if not realistic:
+            raise InputError(f"--bits: only for the -real presets (not {args.preset})")
+        overrides["real_bits"] = args.bits
     options = with_overrides(SimulationOptions(preset=args.preset), **overrides)
     with progress(f"simulate {args.preset}", n_steps(options), unit="images") as advance:
         result = simulate_trial(args.output, options, progress=advance)

@@ -30,6 +30,10 @@ class Preset:
         Default field of view, ``limb`` or ``thorax``.
     frame_rate : float
         Frames per second written to the trial.
+    realistic : bool
+        Images made the way real radiographs differ from the CT (docs/simulator.md, "The
+        -real presets"): the whole body, finer perturbed bones, physical contrast, scatter,
+        an image-intensifier-like chain, the simulator's own ray caster, steel beads.
     """
 
     name: str
@@ -40,6 +44,7 @@ class Preset:
     n_frames: int
     fov: str = "limb"
     frame_rate: float = 15.0
+    realistic: bool = False
 
 
 PRESETS: dict[str, Preset] = {
@@ -53,6 +58,12 @@ PRESETS: dict[str, Preset] = {
                SPINE4, (), "fast", 12),
         Preset("single-L1", "L1 alone (T11, T12, L2 removed), 5 static positions",
                ("L1",), ("T11", "T12", "L2"), "static", 5),
+        Preset("spine4-static-real", "T11-L2 articulated, 5 static positions, images made "
+               "like real radiographs (body, scatter, image intensifier)", SPINE4, (), "static",
+               5, fov="thorax", realistic=True),
+        Preset("spine4-dynamic-real", "T11-L2 articulated, smooth sway and flexion-extension, "
+               "images made like real radiographs", SPINE4, (), "dynamic", 36, fov="thorax",
+               realistic=True),
         Preset("calibration", "calibration objects only (L-frame, bar, bead cube) over the CT",
                (), (), "static", 0),
     )

@@ -5,6 +5,7 @@
     trial.toml                cameras (true P), bones, truth, [simulation] settings
     images/<cam>/NNNN.tif     16-bit frames, bone dark
     meshes/<bone>.stl         bone models (model coordinates = CT mm) + <bone>.frame.json
+    volumes/<bone>.nii.gz     the plain CT (HU) around each bone, in its mesh's coordinates
     truth/poses.csv           true tf_world_bone per frame and bone
     truth/cameras.toml        true P per camera
     initial/poses.csv         every frame's truth perturbed by an independent seeded error
@@ -20,41 +21,48 @@ renderer's source code).
 
 from __future__ import annotations
 
-import csv
-import hashlib
 import json
-import os
 import shutil
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Protocol
 
-import cv2
 import numpy as np
 import tomli_w
 
-import fluorotrack
-from fluorotrack.data import CT_FILES, VERTEBRAE, cache_dir, fetch_ct
+from fluorotrack.data import VERTEBRAE
 from fluorotrack.errors import InputError
-from fluorotrack.imaging.drr import MU_STEEL_60KEV, RayGeometry, render_drr, render_spheres
-from fluorotrack.io.images import write_tiff16
+from fluorotrack.imaging.drr import MU_STEEL_60KEV, RayGeometry, render_spheres
 from fluorotrack.io.meshes import frame_file_for, load_bone_model
 from fluorotrack.io.poses import PoseRow, write_poses_csv
 from fluorotrack.io.trial import write_trial
-from fluorotrack.io.xmalab import write_frame_spec
 from fluorotrack.models.bone import BoneModel
-from fluorotrack.models.volume import read_volume
 from fluorotrack.simulate.formation import FormationSettings, form_image, window_for
 from fluorotrack.simulate.geometry import BiplaneGeometry, camera_rays, cameras_from_rays
 from fluorotrack.simulate.motion import MotionSettings, make_motion, perturb_pose
-from fluorotrack.simulate.objects import bone_markers, calibration_objects, calibration_placements
+from fluorotrack.simulate.objects import bone_markers, calibration_placements
+from fluorotrack.simulate.outputs import (
+    BEAD_DIAMETER_MM,
+    _matrix,
+    _write_frame_spec,
+    write_calibration,
+    write_frame_image,
+    write_preview,
+)
 from fluorotrack.simulate.presets import SPINE4, Preset, get_preset
-from fluorotrack.simulate.volumes import BoneVolume, Scene, build_scene
+from fluorotrack.simulate.scene_cache import (
+    attach_cached_sdf,
+    background_line_integrals,
+    code_version,
+    load_scene,
+    real_ct_volumes,
+    render_bones,
+)
+from fluorotrack.simulate.volumes import Scene
 
-BEAD_DIAMETER_MM = 2.0
 MARKER_DIAMETER_MM = 1.5
-REFERENCE_CLICK_SIGMA_PX = 0.35  # per axis: ~0.5 px radial, like a human click
 
 
 @dataclass(frozen=True)
@@ -84,6 +92,8 @@ class SimulationOptions:
     geometry : BiplaneGeometry
     formation : FormationSettings
     motion : MotionSettings
+    real_bits : int
+        Bit depth (16 or 8) of the ``-real`` presets' frames.
     meshes : str, optional
         Folder with ``<bone>.stl`` meshes in CT mm (default: the ``mesh_paths`` given to
         :func:`simulate`; :func:`fluorotrack.pipeline.simulate.simulate_trial` gives the demo
@@ -103,6 +113,7 @@ class SimulationOptions:
     formation: FormationSettings = field(default_factory=FormationSettings)
     motion: MotionSettings = field(default_factory=MotionSettings)
     meshes: str | None = None
+    real_bits: int = 16
 
     def to_dict(self) -> dict:
         """Return the options as plain JSON-able values."""
@@ -113,241 +124,6 @@ class SimulationOptions:
                        for k, v in asdict(self.motion).items()}
         d["initial_error"] = list(self.initial_error)
         return d
-
-
-def soft_organ_labels(structures: Path, groups: tuple[str, ...] = ("organs", "cardiac")
-                      ) -> list[int]:
-    """Labels of the given groups (default organs and vessels) of the CT's ``structures.csv``."""
-    out = []
-    with open(structures, encoding="utf-8") as fh:
-        for row in csv.DictReader(fh):
-            if row.get("group") in groups:
-                out.append(int(row["id"]))
-    return out
-
-
-def code_version() -> str:
-    """Return a short hash of the simulator's and renderer's source (for cache keys)."""
-    here = Path(__file__).resolve().parent
-    files = sorted(here.glob("*.py")) + sorted((here.parent / "imaging").glob("*drr*.py"))
-    digest = hashlib.sha256(fluorotrack.__version__.encode())
-    for path in files:
-        digest.update(path.read_bytes())
-    return digest.hexdigest()[:16]
-
-
-def _key(obj: object) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:20]
-
-
-def _rays_record(rays: RayGeometry) -> list:
-    return [rays.source.round(9).tolist(), rays.pixel_to_ray.round(9).tolist(),
-            rays.width, rays.height]
-
-
-#: Most files kept in each cache folder (older ones are removed when a new one is written).
-CACHE_KEEP = 12
-
-
-def _prune(folder: Path, keep: int = CACHE_KEEP) -> None:
-    files = sorted((p for p in folder.glob("*.npz") if not p.name.startswith(".")),
-                   key=lambda p: p.stat().st_mtime, reverse=True)
-    for old in files[keep:]:
-        old.unlink(missing_ok=True)
-
-
-def cached_scene(ct_path: Path, mask_path: Path, key: str, **kwargs: object) -> Scene:
-    """Return :func:`build_scene` of the CT, from ``<cache>/simulate/scenes/<key>.npz`` if there."""
-    folder = cache_dir() / "simulate" / "scenes"
-    path = folder / f"{key}.npz"
-    if path.is_file():
-        with np.load(path, allow_pickle=False) as data:
-            meta = json.loads(str(data["meta"]))
-            bones = {
-                n: BoneVolume(n, data[f"mu_{n}"], data[f"affine_{n}"], meta["fill_hu"][n])
-                for n in meta["bones"]
-            }
-            return Scene(data["background_mu"], data["background_affine"], bones,
-                         data["isocentre_ct"], data["tf_world_ct"], meta["settings"])
-    scene = build_scene(read_volume(ct_path), read_volume(mask_path), **kwargs)
-    folder.mkdir(parents=True, exist_ok=True)
-    arrays = {"background_mu": scene.background_mu, "background_affine": scene.background_affine,
-              "isocentre_ct": scene.isocentre_ct, "tf_world_ct": scene.tf_world_ct}
-    for n, b in scene.bones.items():
-        arrays[f"mu_{n}"] = b.mu
-        arrays[f"affine_{n}"] = b.affine
-    meta = {"bones": list(scene.bones), "settings": scene.settings,
-            "fill_hu": {n: b.fill_hu for n, b in scene.bones.items()}}
-    tmp = folder / f".{key}.{os.getpid()}.tmp.npz"
-    np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **arrays)
-    tmp.replace(path)
-    _prune(folder)
-    return scene
-
-
-def attach_cached_sdf(bone: BoneModel, mesh_path: Path) -> None:
-    """Give ``bone`` its signed distance field from the cache (computed and stored if absent).
-
-    The field is the registration layer's :func:`fluorotrack.models.sdf.bone_sdf`, stored in
-    ``<cache>/simulate/sdf/`` keyed by the mesh file's and sdf module's content.
-    """
-    from fluorotrack.models import sdf as sdf_module
-
-    digest = hashlib.sha256(Path(mesh_path).read_bytes())
-    digest.update(Path(sdf_module.__file__).read_bytes())
-    path = cache_dir() / "simulate" / "sdf" / f"{digest.hexdigest()[:20]}.npz"
-    if path.is_file():
-        with np.load(path) as data:
-            bone.extra["sdf"] = sdf_module.SignedDistanceField(
-                data["values"], data["origin"], float(data["spacing"]), float(data["margin"])
-            )
-        return
-    field_ = sdf_module.bone_sdf(bone)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, values=field_.values, origin=field_.origin,
-                        spacing=field_.spacing, margin=field_.margin)
-    tmp.replace(path)
-    _prune(path.parent)
-
-
-def load_scene(
-    preset: str, *, fov: str | None = None, limb_radius_mm: float = 40.0,
-    bone_gain: float = 3.0,
-) -> tuple[Scene, str]:
-    """Return the real CT's scene for a preset (cached) and its cache key.
-
-    Parameters
-    ----------
-    preset : str
-        Preset name: its moving and hidden bones (``calibration``: T11-L2 at rest).
-    fov : {"limb", "thorax"}, optional
-        Default: the preset's.
-    limb_radius_mm, bone_gain : float
-        See :func:`fluorotrack.simulate.volumes.build_scene`.
-
-    Returns
-    -------
-    scene : Scene
-    key : str
-    """
-    p = get_preset(preset)
-    ct_paths = fetch_ct(quiet=True)
-    moving = p.moving if p.moving else SPINE4
-    scene_args = {
-        "moving": {n: VERTEBRAE[n] for n in moving},
-        "hidden": {n: VERTEBRAE[n] for n in p.hidden},
-        "no_contrast": soft_organ_labels(ct_paths.structures),
-        "bone_labels": soft_organ_labels(ct_paths.structures, ("vertebrae", "ribs", "skeleton")),
-        "fov": fov or p.fov,
-        "limb_radius_mm": float(limb_radius_mm),
-        "bone_gain": float(bone_gain),
-    }
-    key = _key([CT_FILES["cxr.nii.gz"][1], CT_FILES["mask.nii.gz"][1], scene_args,
-                code_version()])
-    return cached_scene(ct_paths.ct, ct_paths.mask, key, **scene_args), key
-
-
-def background_line_integrals(
-    scene: Scene, rays: dict[str, RayGeometry], *, scene_key: str
-) -> tuple[dict[str, np.ndarray], dict[str, float], bool]:
-    """Render (or load from the cache) each camera's background line integrals.
-
-    Parameters
-    ----------
-    scene : Scene
-    rays : dict of str to RayGeometry
-    scene_key : str
-        Identifies the CT and the scene settings.
-
-    Returns
-    -------
-    images : dict of str to (H, W) float64 array
-    seconds : dict of str to float
-        Render time per camera (0 when loaded from the cache).
-    cached : bool
-        True when every camera came from the cache.
-    """
-    folder = cache_dir() / "simulate" / "backgrounds"
-    folder.mkdir(parents=True, exist_ok=True)
-    out: dict[str, np.ndarray] = {}
-    seconds: dict[str, float] = {}
-    all_cached = True
-    for name, r in rays.items():
-        key = _key([scene_key, _rays_record(r), code_version()])
-        path = folder / f"{name}-{key}.npz"
-        if path.is_file():
-            with np.load(path) as data:
-                out[name] = data["line_integrals"].astype(np.float64)
-            seconds[name] = 0.0
-            continue
-        all_cached = False
-        t0 = time.perf_counter()
-        img = render_drr(scene.background_mu, scene.background_affine, r,
-                         tf_world_volume=scene.tf_world_ct)
-        seconds[name] = time.perf_counter() - t0
-        tmp = folder / f".{name}-{key}.{os.getpid()}.tmp.npz"
-        img32 = img.astype(np.float32)
-        np.savez_compressed(tmp, line_integrals=img32)
-        tmp.replace(path)
-        _prune(folder, keep=4 * CACHE_KEEP)
-        out[name] = img32.astype(np.float64)  # as a later cached run reads it
-    return out, seconds, all_cached
-
-
-def render_bones(
-    scene: Scene,
-    rays: RayGeometry,
-    poses: dict[str, np.ndarray],
-    out: np.ndarray,
-) -> np.ndarray:
-    """Add each moving bone's line integrals at its pose (bone model -> world) to ``out``."""
-    for name, tf in poses.items():
-        bone = scene.bones[name]
-        render_drr(bone.mu, bone.affine, rays, tf_world_volume=tf, out=out)
-    return out
-
-
-def outline_mask(bone: BoneModel, tf_world_bone: np.ndarray, P: np.ndarray,
-                 width: int, height: int) -> np.ndarray:
-    """Silhouette (uint8 0/255) of a posed mesh, by filling every projected triangle."""
-    v = bone.vertices @ tf_world_bone[:3, :3].T + tf_world_bone[:3, 3]
-    h = np.column_stack([v, np.ones(len(v))]) @ P.T
-    uv = h[:, :2] / h[:, 2:3]
-    tris = np.rint(uv[bone.faces] * 16.0).astype(np.int32)  # 4 fractional bits
-    mask = np.zeros((height, width), dtype=np.uint8)
-    for tri in tris:  # one by one: fillPoly of all would apply the even-odd rule
-        cv2.fillConvexPoly(mask, tri, 255, lineType=cv2.LINE_8, shift=4)
-    return mask
-
-
-_COLOURS = [(255, 80, 80), (80, 220, 80), (80, 160, 255), (255, 200, 0), (220, 80, 255)]
-
-
-def write_preview(path: Path, frames: dict[str, np.ndarray], bones: dict[str, BoneModel],
-                  poses: dict[str, np.ndarray], cameras: dict, *, max_width: int = 900) -> Path:
-    """Write frame 0 of every view side by side with the truth outlines of the meshes."""
-    panels = []
-    for name, img in frames.items():
-        cam = cameras[name]
-        scale = min(1.0, max_width / img.shape[1])
-        small = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        grey = (small.astype(np.float64) / 65535.0 * 255.0).astype(np.uint8)
-        rgb = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
-        for b, (bone_name, tf) in enumerate(poses.items()):
-            mask = outline_mask(bones[bone_name], tf, np.asarray(cam.P), cam.width, cam.height)
-            contours, _ = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-            scaled = [np.rint((c.astype(np.float64) + 0.5) * scale - 0.5).astype(np.int32)
-                      for c in contours]
-            colour = _COLOURS[b % len(_COLOURS)]
-            cv2.drawContours(rgb, scaled, -1, colour[::-1], 1, lineType=cv2.LINE_AA)
-        cv2.putText(rgb, name, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (0, 255, 255), 2)
-        panels.append(rgb)
-    height = max(p.shape[0] for p in panels)
-    panels = [np.pad(p, ((0, height - p.shape[0]), (0, 4), (0, 0))) for p in panels]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), np.hstack(panels))
-    return path
 
 
 def _load_meshes(names: tuple[str, ...], meshes: str | None,
@@ -368,13 +144,25 @@ def _load_meshes(names: tuple[str, ...], meshes: str | None,
     return {n: Path(mesh_paths[n]) for n in names}
 
 
-def _write_frame_spec(path: Path, points: np.ndarray, names: list[str]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_frame_spec(path, points, names)
+def write_bone_volumes(out: Path, names: tuple[str, ...]) -> dict[str, str]:
+    """Write ``volumes/<bone>.nii.gz`` for each bone; return bone -> path relative to ``out``.
 
+    Each is the real CT around the bone's label (the mask its demo mesh is made from),
+    :func:`fluorotrack.models.volume.crop_to_mask` with its 10 mm margin: the plain CT in HU
+    on its own grid (not the simulator's scene, nor the ``-real`` presets' finer bones),
+    written by :func:`fluorotrack.models.volume.write_bone_volume` so that its affine maps
+    voxels to the mesh's (CT mm) coordinates.
+    """
+    from fluorotrack.models.segmentation import mask_from_label
+    from fluorotrack.models.volume import crop_to_mask, write_bone_volume
 
-def _matrix(tf: np.ndarray) -> list[list[float]]:
-    return [[float(x) for x in row] for row in np.asarray(tf)]
+    ct, labels = real_ct_volumes()
+    out_paths = {}
+    for n in names:
+        rel = f"volumes/{n}.nii.gz"
+        write_bone_volume(out / rel, crop_to_mask(ct, mask_from_label(labels, VERTEBRAE[n])))
+        out_paths[n] = rel
+    return out_paths
 
 
 def _penetration_function(bones: list[BoneModel], tf_rest: np.ndarray) -> Callable:
@@ -392,68 +180,87 @@ def _penetration_function(bones: list[BoneModel], tf_rest: np.ndarray) -> Callab
     return depth
 
 
-def write_calibration(
-    folder: Path,
-    rays: dict[str, RayGeometry],
-    rest_integrals: dict[str, np.ndarray],
-    windows: dict[str, tuple[float, float]],
-    formation: FormationSettings,
-    pitch_mm: float,
-    rng: np.random.Generator,
-    progress: Callable[[int], None] | None = None,
-) -> dict:
-    """Write a ``fluorotrack-calibration/1`` folder; return a summary."""
-    objects = calibration_objects()
-    folder.mkdir(parents=True, exist_ok=True)
-    doc: dict = {"format": "fluorotrack-calibration/1", "units": "mm",
-                 "cameras": list(rays), "bead_diameter_mm": BEAD_DIAMETER_MM, "objects": {}}
-    for name, (pts, names) in objects.items():
-        _write_frame_spec(folder / "objects" / f"{name}.csv", pts, names)
-        doc["objects"][name] = {"beads": f"objects/{name}.csv"}
-    placements = []
-    n_refs = []
-    for pname, obj, tf in calibration_placements():
-        pts, names = objects[obj]
-        world = pts @ tf[:3, :3].T + tf[:3, 3]
-        entry = {"name": pname, "object": obj, "tf_world_object": _matrix(tf),
-                 "images": {}, "references": {}}
-        for cam, r in rays.items():
-            line = rest_integrals[cam].copy()
-            render_spheres(world, BEAD_DIAMETER_MM / 2, MU_STEEL_60KEV, r, out=line)
-            img = form_image(line, settings=formation, pitch_mm=pitch_mm,
-                             window=windows[cam], rng=rng)
-            rel = f"images/{cam}/{pname}.tif"
-            write_tiff16(folder / rel, img)
-            entry["images"][cam] = rel
-            uv = r.project(world)
-            inside = np.all((uv > 8) & (uv < [r.width - 9, r.height - 9]), axis=1)
-            gaps = np.linalg.norm(uv[:, None] - uv[None], axis=2) + np.eye(len(uv)) * 1e9
-            alone = inside & (gaps.min(axis=1) > 10.0)
-            idx = np.flatnonzero(alone)
-            if len(idx) >= 4:
-                pick = idx[np.unique(np.linspace(0, len(idx) - 1, min(len(idx), 5)).round()
-                                     .astype(int))]
-                clicks = uv[pick] + rng.normal(0.0, REFERENCE_CLICK_SIGMA_PX, (len(pick), 2))
-                rel_ref = f"references/{cam}/{pname}.csv"
-                (folder / rel_ref).parent.mkdir(parents=True, exist_ok=True)
-                rows = ["name,u,v"] + [f"{names[i]},{c[0]:.3f},{c[1]:.3f}"
-                                       for i, c in zip(pick, clicks, strict=True)]
-                (folder / rel_ref).write_text("\n".join(rows) + "\n", encoding="utf-8")
-                entry["references"][cam] = rel_ref
-                n_refs.append(len(pick))
-        if not entry["references"]:
-            del entry["references"]
-        placements.append(entry)
-        if progress is not None:
-            progress(1)
-    doc["placements"] = placements
-    (folder / "calibration.toml").write_bytes(tomli_w.dumps(doc).encode("utf-8"))
-    return {"placements": len(placements), "min_references": min(n_refs) if n_refs else 0}
-
-
 def _cameras_toml(cameras: dict) -> dict:
     return {"cameras": {n: {"projection": _matrix(c.P), "width": int(c.width),
                             "height": int(c.height)} for n, c in cameras.items()}}
+
+
+class ImageChain(Protocol):
+    """How a trial's images are made: a scene, its frames and its calibration images."""
+
+    scene: Scene
+    record: dict
+    seconds: dict
+    background_cached: bool
+
+    def render_frame(self, poses: dict[str, np.ndarray], marker_centres: np.ndarray | None
+                     ) -> dict[str, np.ndarray]:
+        """Return each camera's frame with the bones at ``poses`` (tf_world_bone)."""
+
+    def render_calibration(self, camera: str, beads: np.ndarray, rng: np.random.Generator
+                           ) -> np.ndarray:
+        """Return a camera's image of the rest scene with calibration beads (world mm).
+
+        ``rng`` is the calibration folder's generator (noise and clicks share it).
+        """
+
+
+class PlainChain:
+    """The plain presets' images: registration-style DRRs, gain, log, linear window.
+
+    Parameters
+    ----------
+    options : SimulationOptions
+    preset : Preset
+    fov : str
+    rays : dict of str to RayGeometry
+    """
+
+    def __init__(self, options: SimulationOptions, preset: Preset, fov: str,
+                 rays: dict[str, RayGeometry]) -> None:
+        moving = preset.moving if preset.moving else SPINE4
+        t0 = time.perf_counter()
+        self.scene, scene_key = load_scene(preset.name, fov=fov,
+                                           limb_radius_mm=options.limb_radius_mm,
+                                           bone_gain=options.bone_gain)
+        t_scene = time.perf_counter() - t0
+        self.rays = rays
+        self.options = options
+        self.background, bg_seconds, self.background_cached = background_line_integrals(
+            self.scene, rays, scene_key=scene_key)
+        self.rng_noise = np.random.default_rng([options.seed, 1])
+        tf_rest = self.scene.tf_world_ct
+        self.rest_integrals = {
+            cam: render_bones(self.scene, r, {n: tf_rest for n in moving},
+                              self.background[cam].copy()) for cam, r in rays.items()}
+        self.windows = {cam: window_for(self.rest_integrals[cam], options.formation)
+                        for cam in rays}
+        self.record = {"windows": {c: list(w) for c, w in self.windows.items()}}
+        self.seconds = {"scene": t_scene, "background": bg_seconds}
+
+    def _form(self, cam: str, line: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return form_image(line, settings=self.options.formation,
+                          pitch_mm=self.options.geometry.pitch_mm, window=self.windows[cam],
+                          rng=rng)
+
+    def render_frame(self, poses: dict[str, np.ndarray], marker_centres: np.ndarray | None
+                     ) -> dict[str, np.ndarray]:
+        """Return each camera's frame (see :class:`ImageChain`)."""
+        out = {}
+        for cam, r in self.rays.items():
+            line = render_bones(self.scene, r, poses, self.background[cam].copy())
+            if marker_centres is not None:
+                render_spheres(marker_centres, MARKER_DIAMETER_MM / 2, MU_STEEL_60KEV, r,
+                               out=line)
+            out[cam] = self._form(cam, line, self.rng_noise)
+        return out
+
+    def render_calibration(self, camera: str, beads: np.ndarray, rng: np.random.Generator
+                           ) -> np.ndarray:
+        """Return a calibration image (see :class:`ImageChain`)."""
+        line = self.rest_integrals[camera].copy()
+        render_spheres(beads, BEAD_DIAMETER_MM / 2, MU_STEEL_60KEV, self.rays[camera], out=line)
+        return self._form(camera, line, rng)
 
 
 def n_steps(options: SimulationOptions) -> int:
@@ -500,25 +307,17 @@ def simulate(
     calibration_only = not preset.moving
     if not calibration_only and n_frames < 1:
         raise InputError(f"frames: need at least 1, got {n_frames}")
-    moving = preset.moving if preset.moving else SPINE4
-    t0 = time.perf_counter()
-    scene, scene_key = load_scene(preset.name, fov=fov, limb_radius_mm=options.limb_radius_mm,
-                                  bone_gain=options.bone_gain)
-    t_scene = time.perf_counter() - t0
     rays = camera_rays(options.geometry)
     cameras = cameras_from_rays(rays)
-    pitch = options.geometry.pitch_mm
-    background, bg_seconds, bg_cached = background_line_integrals(scene, rays,
-                                                                  scene_key=scene_key)
-    rng_noise = np.random.default_rng([options.seed, 1])
     rng_init = np.random.default_rng([options.seed, 2])
-    tf_rest = scene.tf_world_ct
+    if preset.realistic:
+        from fluorotrack.simulate.real_chain import RealChain
 
-    rest_integrals = {}
-    for cam, r in rays.items():
-        rest_integrals[cam] = render_bones(scene, r, {n: tf_rest for n in moving},
-                                           background[cam].copy())
-    windows = {cam: window_for(rest_integrals[cam], options.formation) for cam in rays}
+        chain: ImageChain = RealChain(options, preset, rays)
+    else:
+        chain = PlainChain(options, preset, fov, rays)
+    scene = chain.scene
+    tf_rest = scene.tf_world_ct
 
     summary: dict = {
         "format": "fluorotrack-simulation/1",
@@ -531,26 +330,24 @@ def simulate(
         "isocentre_ct_mm": scene.isocentre_ct.tolist(),
         "tf_world_ct": _matrix(tf_rest),
         "scene": scene.settings,
-        "windows": {c: list(w) for c, w in windows.items()},
+        **chain.record,
         "cameras": {n: {"projection": _matrix(c.P), "width": c.width, "height": c.height,
                         "source_mm": rays[n].source.tolist()} for n, c in cameras.items()},
-        "seconds": {"scene": t_scene, "background": bg_seconds},
-        "background_cached": bg_cached,
+        "seconds": dict(chain.seconds),
+        "background_cached": chain.background_cached,
     }
     truth_dir = out / "truth"
     truth_dir.mkdir(parents=True, exist_ok=True)
     (truth_dir / "cameras.toml").write_bytes(tomli_w.dumps(_cameras_toml(cameras)).encode())
 
     if not calibration_only:
-        summary.update(_simulate_frames(out, options, preset, scene, rays, cameras, background,
-                                        windows, n_frames, rng_noise, rng_init, progress,
-                                        mesh_paths))
+        summary.update(_simulate_frames(out, options, preset, scene, rays, cameras, chain,
+                                        n_frames, rng_init, progress, mesh_paths))
     if options.calibration or calibration_only:
         t0 = time.perf_counter()
         summary["calibration"] = write_calibration(
-            out / "calibration", rays, rest_integrals, windows, options.formation, pitch,
-            np.random.default_rng([options.seed, 3]), progress,
-        )
+            out / "calibration", rays, chain.render_calibration,
+            np.random.default_rng([options.seed, 3]), progress)
         summary["seconds"]["calibration"] = time.perf_counter() - t0
     summary["seconds"]["total"] = time.perf_counter() - t_start
     (out / "simulation.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
@@ -560,8 +357,7 @@ def simulate(
 
 def _simulate_frames(
     out: Path, options: SimulationOptions, preset: Preset, scene: Scene,
-    rays: dict[str, RayGeometry], cameras: dict, background: dict[str, np.ndarray],
-    windows: dict[str, tuple[float, float]], n_frames: int, rng_noise: np.random.Generator,
+    rays: dict[str, RayGeometry], cameras: dict, chain: ImageChain, n_frames: int,
     rng_init: np.random.Generator, progress: Callable[[int], None] | None,
     mesh_paths: Mapping[str, Path] | None = None,
 ) -> dict:
@@ -579,6 +375,7 @@ def _simulate_frames(
         bones[n] = load_bone_model(dst, n)
         if len(names) > 1:
             attach_cached_sdf(bones[n], dst)
+    volumes = write_bone_volumes(out, names)
     centroids = np.array([tf_rest[:3, :3] @ bones[n].centroid + tf_rest[:3, 3] for n in names])
     t0 = time.perf_counter()
     depth_fn = _penetration_function([bones[n] for n in names], tf_rest)
@@ -590,7 +387,7 @@ def _simulate_frames(
     poses = motions @ tf_rest  # (F, B, 4, 4) tf_world_bone
 
     markers: dict[str, np.ndarray] = {}
-    if options.markers:
+    if options.markers or preset.realistic:
         for b, n in enumerate(names):
             markers[n] = bone_markers(bones[n], radius_mm=MARKER_DIAMETER_MM / 2,
                                       seed=options.seed * 100 + b)
@@ -602,20 +399,16 @@ def _simulate_frames(
             old.unlink()
     t_render = []
     first_frames: dict[str, np.ndarray] = {}
-    pitch = options.geometry.pitch_mm
     for f in range(n_frames):
         t0 = time.perf_counter()
         frame_poses = {n: poses[f, b] for b, n in enumerate(names)}
-        for cam, r in rays.items():
-            line = render_bones(scene, r, frame_poses, background[cam].copy())
-            if markers:
-                centres = np.concatenate([
-                    markers[n] @ frame_poses[n][:3, :3].T + frame_poses[n][:3, 3] for n in names
-                ])
-                render_spheres(centres, MARKER_DIAMETER_MM / 2, MU_STEEL_60KEV, r, out=line)
-            img = form_image(line, settings=options.formation, pitch_mm=pitch,
-                             window=windows[cam], rng=rng_noise)
-            write_tiff16(out / "images" / cam / f"{f:04d}.tif", img)
+        centres = None
+        if markers:
+            centres = np.concatenate([
+                markers[n] @ frame_poses[n][:3, :3].T + frame_poses[n][:3, 3] for n in names
+            ])
+        for cam, img in chain.render_frame(frame_poses, centres).items():
+            write_frame_image(out / "images" / cam / f"{f:04d}.tif", img)
             if f == 0:
                 first_frames[cam] = img
         t_render.append(time.perf_counter() - t0)
@@ -653,8 +446,9 @@ def _simulate_frames(
         },
     }
     for b, n in enumerate(names):
-        entry = {"mesh": f"meshes/{n}.stl", "initial_pose": _matrix(initial[0, b])}
-        if options.markers:
+        entry = {"mesh": f"meshes/{n}.stl", "volume": volumes[n],
+                 "initial_pose": _matrix(initial[0, b])}
+        if markers:
             entry["markers"] = f"markers/{n}.csv"
         spec["bones"][n] = entry
     write_trial(out, spec)
@@ -666,7 +460,7 @@ def _simulate_frames(
         "max_penetration_mm": float(depths.max()) if len(depths) else 0.0,
         "penetration_mm": depths.tolist(),
         "motion": motion_info,
-        "markers": bool(options.markers),
+        "markers": bool(markers),
         "seconds_per_frame": float(np.median(t_render)) if t_render else 0.0,
         "seconds_motion": t_motion,
     }
