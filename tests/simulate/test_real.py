@@ -80,6 +80,18 @@ def test_own_ray_caster_path_lengths():
     centre = out[:, 40, 40]
     np.testing.assert_allclose(centre, [20.0, 10.0], rtol=0.02)
     assert out[0, 0, 0] == 0.0  # a ray outside the box (20 mm off in y at the box)
+    # empty-space skipping changes nothing: a sparse, oblique volume cast both ways
+    sparse = np.zeros((60, 50, 40, 2), np.float32)
+    rng = np.random.default_rng(1)
+    sparse[10:14, 20:30, 5:9] = rng.random((4, 10, 4, 2))
+    sparse[40:50, 5:8, 30:38] = rng.random((10, 3, 8, 2))
+    oblique = np.eye(4)
+    oblique[:3, :3] = 0.5 * np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    oblique[:3, 3] = [-10.0, -8.0, -6.0]
+    fast = path_integrals(sparse, oblique, source, pixel_to_ray, (81, 81), step_mm=0.2)
+    slow = path_integrals(sparse, oblique, source, pixel_to_ray, (81, 81), step_mm=0.2,
+                          skip_empty=False)
+    assert fast.any() and np.array_equal(fast, slow)
     chords = sphere_paths(np.array([[0.0, 0.0, 0.0]]), 3.0, source, pixel_to_ray, (81, 81))
     assert chords[40, 40] == pytest.approx(6.0, rel=1e-3)
     assert chords[40, 52] == 0.0 and chords[40, 42] > 0  # 6 mm and 1 mm off the centre
@@ -154,3 +166,29 @@ def test_real_trials_are_deterministic_and_vary_with_the_seed(real_trials, simul
     looks = [json.loads((f / "simulation.json").read_text())["real"]["look"]
              for f in real_trials.values()]
     assert all(looks[0][k] != looks[1][k] for k in looks[0])
+
+
+def test_image_chain_grey_levels_8_and_16_bit(tmp_path):
+    from fluorotrack.io.images import open_frames
+    from fluorotrack.simulate.outputs import write_frame_image
+    from fluorotrack.simulate.xray import fix_exposure, form_real_image
+
+    look = draw_look(2)
+    paths = np.zeros((3, 60, 80))
+    paths[0] = 250.0  # the trunk
+    paths[1, 20:40, 30:50] = 8.0  # a bone
+    paths[2, 28:31, 38:41] = 1.5  # a steel bead
+    bones = paths[1] > 0
+    for bits, dtype in ((16, np.uint16), (8, np.uint8)):
+        det = DetectorSettings(bits=bits)
+        exposure = fix_exposure(paths, bones, look, det, 0.32)
+        img = form_real_image(paths, exposure, look, det, 0.32, np.random.default_rng(0))
+        assert img.dtype == dtype
+        top = np.iinfo(dtype).max
+        # the brightness control puts the bone at BONE_SIGNAL_LEVEL ** gamma of white
+        level = np.median(img[bones]) / top
+        assert level == pytest.approx(0.25 ** look.gamma, abs=0.08)
+        assert img[29, 39] < np.median(img[bones])  # the bead darker than the bone
+        assert np.median(img[~bones]) > np.median(img[bones])
+        written = write_frame_image(tmp_path / f"{bits}.tif", img)
+        np.testing.assert_array_equal(open_frames(written).read(0), img)

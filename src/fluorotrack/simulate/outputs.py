@@ -17,6 +17,7 @@ import tifffile
 import tomli_w
 
 from fluorotrack.imaging.drr import RayGeometry
+from fluorotrack.io._files import atomic_path
 from fluorotrack.io.images import write_tiff16
 from fluorotrack.io.xmalab import write_frame_spec
 from fluorotrack.models.bone import BoneModel
@@ -30,7 +31,8 @@ def write_frame_image(path: Path, image: np.ndarray) -> Path:
     """Write a frame: 16-bit TIFF (:func:`write_tiff16`), or 8-bit TIFF for a uint8 image."""
     if image.dtype == np.uint8:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tifffile.imwrite(path, image, compression="zlib")
+        with atomic_path(path) as tmp:
+            tifffile.imwrite(tmp, image, photometric="minisblack", compression="zlib")
         return path
     return write_tiff16(path, image)
 

@@ -11,8 +11,8 @@ of the voxel centres (``[0, n - 1]`` per index: outside the centres there is not
 interpolate, and the volumes are padded with zeros), then sampled at a fixed world step
 starting half a step in, with trilinear interpolation (Riemann midpoint sum). This differs
 from :mod:`fluorotrack.imaging.drr` in the box (centres, not voxel faces), the step rule
-(a fixed step, not a whole number of steps), the channels and the lack of empty-space
-skipping.
+(a fixed step, not a whole number of steps), the channels and its empty-space skipping
+(blocks of 4 voxels, :func:`empty_space_blocks`).
 """
 
 from __future__ import annotations
@@ -21,15 +21,42 @@ import math
 
 import numba
 import numpy as np
+from scipy import ndimage
 
 from fluorotrack.errors import InputError
 
+#: Voxels per axis of an empty-space block (a power of two).
+BLOCK = 4
+
+
+def empty_space_blocks(channels: np.ndarray) -> np.ndarray:
+    """Return uint8 blocks (``BLOCK`` voxels a side): 0 where the march may jump ahead.
+
+    A block is 0 when every voxel within one voxel of it is zero in every channel, and so
+    are its 26 neighbour blocks: a sample in it has only zeros within ``BLOCK`` voxels of it
+    (a trilinear sample reads voxels within one voxel), so the march skips the samples up to
+    ``BLOCK`` voxels ahead exactly.
+    """
+    nonzero = np.any(channels != 0, axis=-1)
+    nonzero = ndimage.maximum_filter(nonzero, size=3, mode="constant")
+    pad = [(0, (-n) % BLOCK) for n in nonzero.shape]
+    nonzero = np.pad(nonzero, pad)
+    s = [n // BLOCK for n in nonzero.shape]
+    blocks = nonzero.reshape(s[0], BLOCK, s[1], BLOCK, s[2], BLOCK).any(axis=(1, 3, 5))
+    return ndimage.maximum_filter(blocks, size=3, mode="constant").astype(np.uint8)
+
 
 @numba.njit(cache=True, parallel=True, fastmath=False)
-def _march(vol: np.ndarray, m: np.ndarray, source: np.ndarray, pixel_to_ray: np.ndarray,
-           u0: int, u1: int, v0: int, v1: int, step_mm: float, out: np.ndarray) -> None:
-    """Add each channel's path integral to ``out[c, v, u]`` (see the module docstring)."""
+def _march(vol: np.ndarray, blocks: np.ndarray, jump: int, m: np.ndarray, source: np.ndarray,
+           pixel_to_ray: np.ndarray, u0: int, u1: int, v0: int, v1: int, step_mm: float,
+           out: np.ndarray) -> None:
+    """Add each channel's path integral to ``out[c, v, u]`` (see the module docstring).
+
+    Where the sample's block is 0 in ``blocks``, the next ``jump`` samples are skipped
+    (they are exactly zero: see :func:`empty_space_blocks`).
+    """
     ni, nj, nk, nc = vol.shape
+    nbi, nbj, nbk = blocks.shape
     hi = (ni - 1.0, nj - 1.0, nk - 1.0)
     p0 = m[0, 0] * source[0] + m[0, 1] * source[1] + m[0, 2] * source[2] + m[0, 3]
     p1 = m[1, 0] * source[0] + m[1, 1] * source[1] + m[1, 2] * source[2] + m[1, 3]
@@ -62,14 +89,20 @@ def _march(vol: np.ndarray, m: np.ndarray, source: np.ndarray, pixel_to_ray: np.
             dt = step_mm / ray_mm
             for c in range(nc):
                 acc[c] = 0.0
-            t = t_in + 0.5 * dt
-            while t < t_out:
+            n_samples = int(math.ceil((t_out - t_in) / dt - 0.5))
+            step = 0
+            while step < n_samples:
+                t = t_in + (step + 0.5) * dt
                 x = p0 + t * d[0]
                 y = p1 + t * d[1]
                 z = p2 + t * d[2]
                 i = min(int(x), ni - 2)
                 j = min(int(y), nj - 2)
                 k = min(int(z), nk - 2)
+                if jump > 1 and blocks[min(i // BLOCK, nbi - 1), min(j // BLOCK, nbj - 1),
+                                       min(k // BLOCK, nbk - 1)] == 0:
+                    step += jump
+                    continue
                 fx = x - i
                 fy = y - j
                 fz = z - k
@@ -84,7 +117,7 @@ def _march(vol: np.ndarray, m: np.ndarray, source: np.ndarray, pixel_to_ray: np.
                     b0 = a00 + fy * (a10 - a00)
                     b1 = a01 + fy * (a11 - a01)
                     acc[c] += b0 + fz * (b1 - b0)
-                t += dt
+                step += 1
             for c in range(nc):
                 out[c, v, u] += acc[c] * step_mm
 
@@ -99,6 +132,7 @@ def path_integrals(
     tf_world_volume: np.ndarray | None = None,
     step_mm: float | None = None,
     out: np.ndarray | None = None,
+    skip_empty: bool = True,
 ) -> np.ndarray:
     """Add the path integral of every channel of a volume along every pixel's ray.
 
@@ -120,6 +154,8 @@ def path_integrals(
         Sampling step (default: half the smallest voxel spacing).
     out : (C, height, width) array of float64, optional
         Accumulator.
+    skip_empty : bool
+        Jump over empty blocks (:func:`empty_space_blocks`; the result is the same).
 
     Returns
     -------
@@ -150,7 +186,10 @@ def path_integrals(
         v0 = max(int(np.floor(uv[:, 1].min())) - 1, 0)
         v1 = min(int(np.ceil(uv[:, 1].max())) + 2, height)
     if u1 > u0 and v1 > v0:
-        _march(vol, np.ascontiguousarray(m), np.asarray(source, np.float64),
+        spacing = np.linalg.norm(affine[:3, :3], axis=0)
+        jump = int(np.floor(BLOCK * float(spacing.min()) / float(step_mm))) if skip_empty else 1
+        blocks = empty_space_blocks(vol) if jump > 1 else np.ones((1, 1, 1), np.uint8)
+        _march(vol, blocks, jump, np.ascontiguousarray(m), np.asarray(source, np.float64),
                np.ascontiguousarray(pixel_to_ray, dtype=np.float64), u0, u1, v0, v1,
                float(step_mm), out)
     return out
