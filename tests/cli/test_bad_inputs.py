@@ -367,3 +367,19 @@ def test_output_on_a_read_only_file_system(tmp_path, capsys):
         assert "ro: cannot write there (Read-only file system)" in capsys.readouterr().err
     finally:
         subprocess.run(["umount", str(mount)], check=False)
+
+
+def test_stale_lock_of_a_killed_run_is_taken_over_with_a_note(tmp_path, capsys):
+    import subprocess
+    import sys
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / LOCK_NAME).write_text(json.dumps({"command": "track", "pid": dead.pid,
+                                             "host": socket.gethostname(), "since": "then"}))
+    assert main(_track(EXAMPLE, out)) == 0
+    err = capsys.readouterr().err
+    assert f"took over the lock of a run that is gone (pid {dead.pid}" in " ".join(err.split())
+    assert not (out / LOCK_NAME).exists()

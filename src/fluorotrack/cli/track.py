@@ -85,9 +85,15 @@ def run(args: argparse.Namespace) -> int:
         grid.add_row(bone, *(str(counts[s]) for s in ("ok", "low-score", "failed")),
                      *(str(used[p]) for p in ("template", "velocity", "previous")))
     console.print(grid)
+    stale = tracker.stale_lock
+    if stale:
+        info(f"[yellow]note:[/] took over the lock of a run that is gone (pid {stale.get('pid')}, "
+             f"since {stale.get('since')})")
     if summary.resumed:
         info(f"{summary.resumed} frame(s) were already complete (resumed)")
-    info(f"{summary.seconds_per_frame:.2f} s per frame; poses in {args.output / 'poses.csv'}")
+    timing = (f"{summary.seconds_per_frame:.2f} s per frame; "
+              if summary.seconds_per_frame == summary.seconds_per_frame else "")
+    info(f"{timing}poses in {args.output / 'poses.csv'}")
     if args.json:
         emit_json(summary.to_json())
     return 0
