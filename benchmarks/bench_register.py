@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import sys
 import time
 from pathlib import Path
@@ -57,10 +58,11 @@ CONFIGS: dict[str, dict] = {
     "pathlength-penalty-last-tol": {"similarity": "pathlength", "pathlength_sigma": 2.0,
                                     "penalty_stages": "last", "penalty_tolerance_mm": 0.3},
     # DRRs of each bone's CT (issue 12), penalty relative to the CT arrangement
-    "drr": {"similarity": "drr", "penalty_stages": "last", "penalty_tolerance_mm": 0.3,
-            "penalty_relative": True},
-    "drr-edge": {"similarity": "drr", "drr_edge_weight": 1.0, "penalty_stages": "last",
-                 "penalty_tolerance_mm": 0.3, "penalty_relative": True},
+    "drr": {"similarity": "drr", "drr_point_px": 1.5, "penalty_stages": "last",
+            "penalty_tolerance_mm": 0.3, "penalty_relative": True},
+    "drr-edge": {"similarity": "drr", "drr_point_px": 1.5, "drr_edge_weight": 1.0,
+                 "penalty_stages": "last", "penalty_tolerance_mm": 0.3,
+                 "penalty_relative": True},
 }
 #: Settings run on the foreign trial (rendered by other code), from its initial poses and
 #: from its truth.
@@ -76,8 +78,9 @@ IDEAL = ("paper", "paper-no-penalty", "paper-penalty-last", "paper-penalty-last-
 
 def _trial(preset: str, binning: int, frames: int | None, given: str | None) -> Path:
     from fluorotrack.data import cache_dir
+    from fluorotrack.pipeline.simulate import simulate_trial
     from fluorotrack.simulate.geometry import BiplaneGeometry
-    from fluorotrack.simulate.trial import SimulationOptions, simulate
+    from fluorotrack.simulate.trial import SimulationOptions
 
     if given:
         return Path(given)
@@ -87,7 +90,7 @@ def _trial(preset: str, binning: int, frames: int | None, given: str | None) -> 
               flush=True)
         opts = SimulationOptions(preset=preset, frames=frames, calibration=False,
                                  geometry=BiplaneGeometry(binning=binning))
-        simulate(folder, opts)
+        simulate_trial(folder, opts)
     return folder
 
 
@@ -226,6 +229,8 @@ def _run(trial_path: Path, settings: dict, frames: list[int] | None,
         "evaluations_per_second": float(np.sum(evaluations) / np.sum(seconds)),
         "iterations_per_frame": float(np.mean(iterations)),
         "max_penetration_mm": float(np.max(penetration)),
+        # the process's peak resident memory so far (ru_maxrss is in KiB on Linux)
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "result": _summary(sub_truth, result, anat, unart),
         "baseline": _summary(sub_truth, sub_init, anat, unart),
     }
@@ -238,7 +243,7 @@ def _table(run: dict) -> str:
         f"-- {run.get('trial', '')} ({run['images']} images, from the {run['start']}) "
         f"{run['settings']}: "
         f"{run['frames']} frames, {run['image']} px, {run['seconds_per_frame']:.1f} s/frame, "
-        f"{run['evaluations_per_second']:.0f} evaluations/s "
+        f"{run['evaluations_per_second']:.0f} evaluations/s, peak {run['peak_rss_mb']:.0f} MB "
         "(result | do-nothing baseline, mean absolute error)",
         head,
     ]

@@ -151,3 +151,17 @@ def test_info_says_when_volume_missing(capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["bones"][0]["volume"] is None
     assert any("[bones.ellipsoid] volume: not given" in m for m in summary["missing"])
+
+
+def test_camera_intensity_key(tmp_path):
+    folder = tmp_path / "trial"
+    shutil.copytree(EXAMPLE, folder)
+    path = folder / "trial.toml"
+    text = path.read_text()
+    path.write_text(text.replace("canny_low = 20.0", 'canny_low = 20.0\nintensity = "linear"', 1))
+    trial = load_trial(folder)
+    assert trial.camera_settings["cam1"].intensity == "linear"
+    assert trial.camera_settings["cam2"].intensity is None
+    path.write_text(text.replace("canny_low = 20.0", 'canny_low = 20.0\nintensity = "raw"', 1))
+    with pytest.raises(InputError, match=r"\[cameras.cam1\] intensity: must be one of log"):
+        load_trial(folder)

@@ -233,3 +233,22 @@ def test_bone_status_rules():
                        drop_tolerance=0.02) == "worse"
     assert bone_status(0.8, 0.9, {"cam1": 0.85, "cam2": 0.05}, converged=True,
                        lost_score=0.1, drop_tolerance=0.02) == "lost"
+
+
+def test_default_uses_drr_only_when_every_bone_has_a_volume(tmp_path):
+    from types import SimpleNamespace
+
+    from fluorotrack.registration.options import (
+        RECOMMENDED_SETTINGS,
+        RECOMMENDED_WITH_VOLUMES,
+        recommended_settings,
+    )
+
+    with_volume = SimpleNamespace(volume=tmp_path / "a.nii.gz")
+    without = SimpleNamespace(volume=None)
+    both = SimpleNamespace(bones={"a": with_volume, "b": with_volume})
+    one = SimpleNamespace(bones={"a": with_volume, "b": without})
+    assert recommended_settings(both) == RECOMMENDED_WITH_VOLUMES
+    assert recommended_settings(one) == RECOMMENDED_SETTINGS
+    assert RECOMMENDED_WITH_VOLUMES["similarity"] == "drr"
+    RegistrationOptions.from_mapping(RECOMMENDED_WITH_VOLUMES)  # valid settings

@@ -35,8 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--similarity", choices=("paper", "gaussian", "gradient", "pathlength", "drr"),
         default=None,
         help="similarity mode with its own defaults (default: the trial's [registration] "
-        "table, else registration.solve.RECOMMENDED_SETTINGS: pathlength, penalty in the "
-        "last stage)",
+        "table, else registration.options.recommended_settings: drr when every bone has a "
+        "volume, else pathlength; penalty in the last stage)",
     )  # fmt: skip
     parser.add_argument(
         "--no-penalty", action="store_true", help="leave out the penetration penalty of Eq. 2"
@@ -131,9 +131,9 @@ def run(args: argparse.Namespace) -> int:
     from fluorotrack.io.poses import PoseCsvAppender, PoseRow
     from fluorotrack.io.run_folder import RunFolder, trial_fingerprint
     from fluorotrack.io.trial import load_trial
+    from fluorotrack.registration.options import recommended_settings
     from fluorotrack.registration.solve import (
-        RECOMMENDED_SETTINGS,
-        RegistrationOptions,
+            RegistrationOptions,
         registrar_from_trial,
     )
 
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     if args.similarity is not None:
         table["similarity"] = args.similarity
     elif "similarity" not in table:
-        table = {**RECOMMENDED_SETTINGS, **table}
+        table = {**recommended_settings(trial), **table}
     if args.no_penalty:
         table["use_penalty"] = False
     options = RegistrationOptions.from_mapping(table, source=f"{trial.path}: [registration]")

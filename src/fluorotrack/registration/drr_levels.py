@@ -6,7 +6,7 @@ covers about ``pixel_mm`` at the bones (``b = max(1, round(pixel_mm * px_per_mm)
 ``px_per_mm`` = focal length over the source-to-bone distance, mean over cameras and bones
 at the initial poses), the cameras are rescaled to the binned grid (pixel centres:
 ``u' = (u + 0.5) / b - 0.5``), and each bone's attenuation points are sampled with a spacing
-of one working pixel at the bones. Two levels serve the step schedule: a coarse one
+of ``drr_point_px`` working pixels at the bones. Two levels serve the step schedule: a coarse one
 (``drr_coarse_pixel_mm``) while the finite-difference step is >= 1 mm and the fine one
 (``drr_pixel_mm``) after it: a coarse-to-fine pyramid that also costs fewer points where
 the steps are large.
@@ -143,7 +143,7 @@ class DrrLevels:
             else opt.drr_pixel_mm
         b = self.factor(pixel_mm, initial)
         cameras = {c: binned_camera(cam, b) for c, cam in self.cameras.items()}
-        spacing = b / self.px_per_mm(initial)
+        spacing = opt.drr_point_px * b / self.px_per_mm(initial)
         images = {}
         for c in self.cameras:
             binned = bin_image(frames[c], b)

@@ -221,15 +221,22 @@ class DrrSimilarity:
     def model_image(self, bone_index: int, tf_world_bone: np.ndarray, camera: str) -> np.ndarray:
         """``M_ic``: the bone's DRR plus its neighbours' context over its ROI."""
         view = self.views[bone_index][camera]
-        return self.render(bone_index, tf_world_bone, camera, view.roi) + view.context
+        model = self.render(bone_index, tf_world_bone, camera, view.roi)
+        model += view.context
+        return model
 
     def _correlate(self, frame_parts: list[tuple[np.ndarray, float]], model: np.ndarray
                    ) -> float:
         total = 0.0
         for (a, na), part in zip(frame_parts, _parts(model, self.measure), strict=True):
-            p, n_p = _centred(part)
-            if na > 0 and n_p > 0:
-                total += float(np.dot(a, p)) / (na * n_p)
+            if self.measure == "ncc":  # image values: centre first (float32 cancellation)
+                p, n_p = _centred(part)
+                pp = n_p * n_p
+            else:  # Sobel parts have a mean near 0; a has zero mean: a . (p - mean) = a . p
+                p = part.ravel()
+                pp = float(np.dot(p, p)) - float(p.sum()) ** 2 / p.size
+            if na > 0 and pp > 0:
+                total += float(np.dot(a, p)) / (na * np.sqrt(pp))
         return total / len(frame_parts)
 
     def camera_scores(self, bone_index: int, tf_world_bone: np.ndarray) -> dict[str, float]:

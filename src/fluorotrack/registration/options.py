@@ -34,6 +34,35 @@ RECOMMENDED_SETTINGS: dict[str, Any] = {
     "penalty_stages": "last",
     "penalty_tolerance_mm": 0.3,
 }
+#: The default when every bone of the trial has a CT volume (``[bones.NAME] volume``):
+#: the ``drr`` similarity (docs/registration.md, "Measured", chooses it).
+RECOMMENDED_WITH_VOLUMES: dict[str, Any] = {
+    "similarity": "drr",
+    "drr_point_px": 1.5,
+    "penalty_stages": "last",
+    "penalty_tolerance_mm": 0.3,
+    "penalty_relative": True,
+}
+
+
+def recommended_settings(trial: Any) -> dict[str, Any]:
+    """Return the default settings for a trial that chooses no similarity.
+
+    Parameters
+    ----------
+    trial : Trial
+        Uses ``bones`` (their ``volume``).
+
+    Returns
+    -------
+    dict
+        :data:`RECOMMENDED_WITH_VOLUMES` when every bone has a volume, else
+        :data:`RECOMMENDED_SETTINGS`.
+    """
+    bones = getattr(trial, "bones", {}) or {}
+    if bones and all(getattr(spec, "volume", None) is not None for spec in bones.values()):
+        return dict(RECOMMENDED_WITH_VOLUMES)
+    return dict(RECOMMENDED_SETTINGS)
 
 
 @dataclass
@@ -128,6 +157,8 @@ class RegistrationOptions:
         level with a coarser point grid; 0: the same level throughout).
     drr_sigma : float
         Gaussian blur of the DRRs and of the frame at the working level, px.
+    drr_point_px : float
+        Spacing of the bone's attenuation points, in working pixels at the bones.
     drr_measure : str
         ``"gradient"`` (gradient correlation) or ``"ncc"``.
     drr_margin_mm, drr_taper_mm : float
@@ -188,6 +219,7 @@ class RegistrationOptions:
     drr_pixel_mm: float = 0.5
     drr_coarse_pixel_mm: float = 1.0
     drr_sigma: float = 1.0
+    drr_point_px: float = 1.0
     drr_measure: str = "gradient"
     drr_margin_mm: float = 0.0
     drr_taper_mm: float = 0.5
@@ -226,6 +258,8 @@ class RegistrationOptions:
             )
         if not self.drr_pixel_mm > 0 or self.drr_coarse_pixel_mm < 0 or self.drr_sigma < 0:
             raise InputError("[registration] drr_pixel_mm: must be > 0 (coarse and sigma >= 0)")
+        if not self.drr_point_px > 0:
+            raise InputError("[registration] drr_point_px: must be > 0")
         if self.drr_margin_mm < 0 or self.drr_taper_mm < 0:
             raise InputError("[registration] drr_margin_mm, drr_taper_mm: must be >= 0")
         if self.drr_context_rounds < 1:

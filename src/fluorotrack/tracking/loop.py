@@ -51,8 +51,8 @@ from fluorotrack.imaging.edges import warp_trapezoid
 from fluorotrack.io._files import source_hash
 from fluorotrack.io.poses import PoseRow
 from fluorotrack.io.run_folder import trial_fingerprint
+from fluorotrack.registration.options import recommended_settings
 from fluorotrack.registration.solve import (
-    RECOMMENDED_SETTINGS,
     FrameRegistrar,
     FrameResult,
     RegistrationOptions,
@@ -287,7 +287,8 @@ class Tracker:
         Default: the trial's ``[tracking]`` table.
     registration : RegistrationOptions, optional
         Default: the trial's ``[registration]`` table; when it chooses no ``similarity``,
-        on top of ``registration.solve.RECOMMENDED_SETTINGS`` (as ``fluorotrack register``).
+        on top of ``registration.options.recommended_settings(trial)`` (as ``fluorotrack
+        register``).
     registrar : FrameRegistrar, optional
         Use this registrar (its cameras and bones) instead of building one from the trial.
     """
@@ -308,7 +309,7 @@ class Tracker:
         if registrar is None and registration is None:
             table = dict((trial.options or {}).get("registration", {}) or {})
             if "similarity" not in table:
-                table = {**RECOMMENDED_SETTINGS, **table}
+                table = {**recommended_settings(trial), **table}
             registration = RegistrationOptions.from_mapping(
                 table, source=f"{trial.path}: [registration]"
             )
