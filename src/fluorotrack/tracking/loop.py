@@ -51,8 +51,8 @@ from fluorotrack.imaging.edges import warp_trapezoid
 from fluorotrack.io._files import source_hash
 from fluorotrack.io.poses import PoseRow
 from fluorotrack.io.run_folder import trial_fingerprint
-from fluorotrack.registration.options import recommended_settings
 from fluorotrack.registration.solve import (
+    RECOMMENDED_SETTINGS,
     FrameRegistrar,
     FrameResult,
     RegistrationOptions,
@@ -287,8 +287,9 @@ class Tracker:
         Default: the trial's ``[tracking]`` table.
     registration : RegistrationOptions, optional
         Default: the trial's ``[registration]`` table; when it chooses no ``similarity``,
-        on top of ``registration.options.recommended_settings(trial)`` (as ``fluorotrack
-        register``).
+        on top of ``registration.options.RECOMMENDED_SETTINGS`` (pathlength; ``register``
+        uses ``drr`` for trials whose bones all have volumes, tracking not yet: the ``drr``
+        term has not been measured in tracking).
     registrar : FrameRegistrar, optional
         Use this registrar (its cameras and bones) instead of building one from the trial.
     """
@@ -309,7 +310,7 @@ class Tracker:
         if registrar is None and registration is None:
             table = dict((trial.options or {}).get("registration", {}) or {})
             if "similarity" not in table:
-                table = {**recommended_settings(trial), **table}
+                table = {**RECOMMENDED_SETTINGS, **table}
             registration = RegistrationOptions.from_mapping(
                 table, source=f"{trial.path}: [registration]"
             )
