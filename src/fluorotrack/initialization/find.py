@@ -1,0 +1,287 @@
+"""Find every bone's pose in one frame without a hand-placed start.
+
+:func:`find_poses` runs the group search (:mod:`~.search`) or starts from picked landmarks
+(:func:`pose_from_picks`), then refines every bone with the registration
+(:meth:`fluorotrack.registration.solve.FrameRegistrar.register`). The result carries each
+bone's registration score and a confidence: the margin of the bone's fine-scale score over
+the best distinct alternative the search found (docs/initialization.md).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fluorotrack.errors import InputError
+from fluorotrack.geometry.rigid_fit import fit_rigid
+from fluorotrack.geometry.transforms import compose
+from fluorotrack.geometry.triangulation import triangulate
+from fluorotrack.initialization.coarse import CoarseView, coarse_views, group_roi, view_score
+from fluorotrack.initialization.search import (
+    BoneGroup,
+    Candidate,
+    InitOptions,
+    distinct_alternatives,
+    refine_bones,
+    refine_candidate,
+    scan_orientations,
+)
+from fluorotrack.io.picks import BonePicks
+
+
+@dataclass
+class InitResult:
+    """Poses found in one frame.
+
+    Attributes
+    ----------
+    frame : int
+    poses : dict of str to (4, 4) ndarray
+        Refined ``tf_world_bone``.
+    scores : dict of str to float
+        Registration score ``S_i`` of each bone.
+    confidence : dict of str to float
+        In [0, 1]: 1 - (best distinct alternative's score / the found pose's score) of the
+        bone at the fine scale, 1 when the search found no distinct alternative.
+    method : str
+        ``"search"``, ``"picks"`` or ``"given"`` (every bone had a pose).
+    seconds : dict of str to float
+        Time of the search stages and of the refinement.
+    registration : Any
+        The refinement's ``FrameResult``.
+    search : dict
+        Orientations scanned, candidates, their scores (for frames.jsonl).
+    """
+
+    frame: int
+    poses: dict[str, np.ndarray]
+    scores: dict[str, float]
+    confidence: dict[str, float]
+    method: str
+    seconds: dict[str, float]
+    registration: Any
+    search: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain values for frames.jsonl / --json."""
+        return {
+            "frame": self.frame, "method": self.method,
+            "poses": {n: p.tolist() for n, p in self.poses.items()},
+            "scores": self.scores, "confidence": self.confidence, "seconds": self.seconds,
+            "search": self.search, "status": getattr(self.registration, "status", None),
+        }
+
+
+def rest_arrangement(names: Sequence[str], initial: Mapping[str, np.ndarray | None],
+                     options: InitOptions, *, source: str = "trial") -> list[np.ndarray]:
+    """``tf_group_bone`` of every bone: identity (``"meshes"``) or the initial poses."""
+    if options.arrangement == "meshes":
+        return [np.eye(4) for _ in names]
+    missing = [n for n in names if initial.get(n) is None]
+    if missing:
+        raise InputError(f"{source}: [init] arrangement = 'initial' needs an initial_pose of "
+                         f"every bone; {', '.join(missing)} have none")
+    return [np.asarray(initial[n], dtype=np.float64) for n in names]
+
+
+def group_pose_from(poses: Mapping[str, np.ndarray], group: BoneGroup) -> np.ndarray:
+    """The group pose that best explains some bones' poses (rigid fit of their vertices)."""
+    src, dst = [], []
+    for name, bone, rest in zip(group.names, group.bones, group.rest, strict=True):
+        if name in poses:
+            pts = bone.vertices[:: max(len(bone.vertices) // 200, 1)]
+            tf = np.asarray(poses[name], dtype=np.float64)
+            src.append(pts @ rest[:3, :3].T + rest[:3, 3])
+            dst.append(pts @ tf[:3, :3].T + tf[:3, 3])
+    if not src:
+        raise ValueError("group_pose_from: no pose of any bone of the group")
+    return fit_rigid(np.concatenate(src), np.concatenate(dst)).tf_dst_src
+
+
+def field_of_view_centre(cameras: Mapping[str, Any]) -> np.ndarray:
+    """The point nearest to every camera's central ray (where the views' fields overlap)."""
+    Ps = [np.asarray(c.P, dtype=np.float64) for c in cameras.values()]
+    uv = np.array([[[(c.width - 1) / 2.0, (c.height - 1) / 2.0]] for c in cameras.values()])
+    X = triangulate(Ps, uv, refine=False)[0]
+    if not np.all(np.isfinite(X)):
+        raise InputError("init: the cameras' central rays do not meet (parallel views)")
+    return X
+
+
+def pose_from_picks(picks: BonePicks, cameras: Mapping[str, Any],
+                    trapezoids: Mapping[str, np.ndarray | None], *, source: str) -> np.ndarray:
+    """``tf_world_bone`` from 3 or more landmarks picked in two or more views.
+
+    Pixels are mapped through each camera's trapezoid homography (raw -> corrected) first,
+    triangulated, and the model points rigidly fitted to them.
+    """
+    seen = picks.seen_in(2)
+    if int(seen.sum()) < 3:
+        raise InputError(f"{source}: bone {picks.bone} frame {picks.frame}: {int(seen.sum())} "
+                         "landmarks seen in two views, a pose needs 3")
+    names = [c for c in cameras if c in picks.pixels]
+    uv = []
+    for c in names:
+        px = picks.pixels[c][seen]
+        H = trapezoids.get(c)
+        if H is not None:
+            h = np.c_[px, np.ones(len(px))] @ np.asarray(H, dtype=np.float64).T
+            px = h[:, :2] / h[:, 2:3]
+        uv.append(px)
+    world = triangulate([cameras[c].P for c in names], np.array(uv))
+    ok = np.all(np.isfinite(world), axis=1)
+    if int(ok.sum()) < 3:
+        raise InputError(f"{source}: bone {picks.bone}: fewer than 3 landmarks triangulate")
+    return fit_rigid(picks.model_points[seen][ok], world[ok]).tf_dst_src
+
+
+def _bone_margins(views: Mapping[str, CoarseView], group: BoneGroup, best: Candidate,
+                  alternatives: Sequence[Candidate]) -> dict[str, float]:
+    out = {}
+    best_poses = group.poses(best.tf_world_group)
+    alt_poses = [group.poses(a.tf_world_group) for a in alternatives]
+    for i, (name, bone) in enumerate(zip(group.names, group.search_bones, strict=True)):
+        def score(tf: np.ndarray, bone: Any = bone) -> float:
+            return sum(view_score(v, [bone], [tf], group_roi(v, [bone], [tf], 3.0 + 3 * v.sigma))
+                       for v in views.values())
+
+        own = score(best_poses[i])
+        moved = [p[i] for p in alt_poses
+                 if np.linalg.norm(p[i][:3, 3] - best_poses[i][:3, 3]) > 5.0
+                 or np.trace(p[i][:3, :3].T @ best_poses[i][:3, :3]) < 1 + 2 * np.cos(0.1745)]
+        if own <= 0:
+            out[name] = 0.0
+        elif not moved:
+            out[name] = 1.0
+        else:
+            out[name] = float(np.clip(1.0 - max(score(p) for p in moved) / own, 0.0, 1.0))
+    return out
+
+
+def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
+                 options: InitOptions, reference: np.ndarray | None = None
+                 ) -> tuple[Candidate, list[np.ndarray], dict[str, float], dict[str, Any], dict[str, float]]:
+    """The group search: scan, coarse and fine refinement of the group, then of each bone.
+
+    Returns
+    -------
+    best : Candidate
+        The group's pose.
+    bones : list of (4, 4) ndarray
+        Each bone's ``tf_world_bone`` after its own refinement.
+    confidence : dict of str to float
+    record : dict
+        What the search did (orientations, candidates, scores).
+    seconds : dict of str to float
+    """
+    t0 = time.perf_counter()
+    cameras = registrar.cameras
+    if reference is None:
+        reference = np.eye(4)
+        reference[:3, 3] = field_of_view_centre(cameras) - group.centre
+    centre = group.centre_world(reference)
+    coarse = coarse_views(registrar, images, cameras, centre, options.coarse_mm,
+                          mask_mm=options.mask_mm)
+    found = scan_orientations(coarse, group, reference, options)
+    if not found:
+        raise InputError("init: the group projects outside the images at every orientation")
+    t1 = time.perf_counter()
+    refined = sorted((refine_candidate(coarse, group, c, 2.0 * options.coarse_mm, options)
+                      for c in found), key=lambda c: -c.score)
+    t2 = time.perf_counter()
+    fine = coarse_views(registrar, images, cameras, group.centre_world(refined[0].tf_world_group),
+                        options.fine_mm, mask_mm=options.mask_mm)
+    finals = sorted((refine_candidate(fine, group, c, 2.0 * options.fine_mm, options)
+                     for c in refined[: options.fine_candidates]), key=lambda c: -c.score)
+    best = finals[0]
+    alternatives = distinct_alternatives(best, finals[1:] + refined[options.fine_candidates:],
+                                         group)
+    confidence = _bone_margins(fine, group, best, alternatives)
+    t3 = time.perf_counter()
+    bones = refine_bones(fine, group, best.tf_world_group, 2.0 * options.fine_mm, options)
+    t4 = time.perf_counter()
+    record = {
+        "orientations": sum(c.evaluations > 0 for c in found),
+        "scan_scores": [c.score for c in found],
+        "coarse_scores": [c.score for c in refined],
+        "fine_scores": [c.score for c in finals],
+        "evaluations": int(sum(c.evaluations for c in refined) + sum(c.evaluations for c in finals)),
+    }
+    seconds = {"scan": t1 - t0, "coarse": t2 - t1, "fine": t3 - t2, "bones": t4 - t3}
+    return best, bones, confidence, record, seconds
+
+
+def find_poses(
+    registrar: Any,
+    images: Mapping[str, np.ndarray],
+    group: BoneGroup,
+    options: InitOptions,
+    *,
+    frame: int = 0,
+    given: Mapping[str, np.ndarray] | None = None,
+    picked: Mapping[str, np.ndarray] | None = None,
+    prior: np.ndarray | None = None,
+) -> InitResult:
+    """Find and refine every bone's pose in one frame.
+
+    Parameters
+    ----------
+    registrar : FrameRegistrar
+        Refines the poses (its bones must be the group's).
+    images : mapping of str to (H, W) array
+        Raw frame per camera.
+    group : BoneGroup
+        Bones and their arrangement.
+    options : InitOptions
+    frame : int, optional
+    given : mapping of str to (4, 4) array, optional
+        Bones whose pose is known: kept as starts; the others follow the arrangement from
+        them (no search).
+    picked : mapping of str to (4, 4) array, optional
+        Poses from picks (:func:`pose_from_picks`): as ``given``, reported as ``"picks"``.
+    prior : (4, 4) array, optional
+        ``tf_world_group`` whose orientation is the search's reference (the cone's axis)
+        and whose position is where the shift search starts.
+
+    Returns
+    -------
+    InitResult
+    """
+    start = time.perf_counter()
+    known = {**(given or {}), **(picked or {})}
+    seconds: dict[str, float] = {}
+    record: dict[str, Any] = {}
+    if known:
+        method = "picks" if picked else "given"
+        tf_group = group_pose_from(known, group)
+        starts = {n: known.get(n, p) for n, p in zip(group.names, group.poses(tf_group),
+                                                     strict=True)}
+        confidence = {n: (1.0 if n in known else float("nan")) for n in group.names}
+    else:
+        method = "search"
+        _, bones, confidence, record, seconds = search_group(registrar, images, group, options,
+                                                             prior)
+        starts = dict(zip(group.names, bones, strict=True))
+    t = time.perf_counter()
+    prepared = registrar.prepare(images, frame=frame)
+    result = registrar.register(prepared, starts, frame=frame)
+    seconds["refine"] = time.perf_counter() - t
+    seconds["total"] = time.perf_counter() - start
+    return InitResult(frame=int(frame), poses=result.poses, scores=result.scores,
+                      confidence=confidence, method=method, seconds=seconds,
+                      registration=result, search=record)
+
+
+def relative_to(tf_world_group: np.ndarray, group: BoneGroup, name: str) -> np.ndarray:
+    """``tf_world_bone`` of one bone for a group pose (helper for callers and tests)."""
+    return compose(tf_world_group, group.rest[group.names.index(name)])
+
+
+def group_from_bones(bones: Mapping[str, Any], rest: Sequence[np.ndarray]) -> BoneGroup:
+    """A :class:`BoneGroup` of the registrar's bones in their order."""
+    return BoneGroup(list(bones), list(bones.values()), [np.asarray(r) for r in rest])
+

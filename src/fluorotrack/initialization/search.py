@@ -1,0 +1,347 @@
+"""Global search of a rigid bone group's 6-DOF pose on coarse images of all views.
+
+The bones of one CT keep their arrangement at rest: bone ``i`` sits at ``G @ rest_i`` for one
+unknown group pose ``G`` (``rest_i`` = identity when the meshes are in the CT's coordinates,
+or the trial's ``initial_pose``). The search (docs/initialization.md):
+
+1. Orientations: a super-Fibonacci sample of SO(3) (Alexa 2022, uniform, deterministic),
+   ``rotation_samples`` over the whole sphere, kept where the rotation from the reference
+   orientation is at most ``orientation_deg``; the reference itself is always included.
+2. For each orientation the group is rendered (summed path length) at the reference
+   position in every coarse view, and its gradient correlation with the view is computed
+   at every 2-D shift (:func:`~.coarse.shift_map`). The ``peaks`` best shifts of the first
+   two views are paired, each pair triangulated to a 3-D position of the group's centre,
+   and the position scored by the sum over all views of the correlation at its
+   re-projected shift (depth changes of the magnification are ignored at this stage).
+3. The best ``candidates`` distinct poses are refined by Nelder-Mead on the 6 group
+   parameters at the coarse scale, the best ``fine_candidates`` again at ``fine_mm``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
+
+from fluorotrack.errors import InputError
+from fluorotrack.geometry.transforms import compose, params_to_transform
+from fluorotrack.geometry.triangulation import triangulate
+from fluorotrack.initialization.coarse import (
+    CoarseView,
+    group_roi,
+    render_group,
+    shift_map,
+    view_score,
+)
+from fluorotrack.models.bone import BoneModel
+from fluorotrack.models.meshing import decimate
+from fluorotrack.registration.contours import project
+
+
+@dataclass
+class InitOptions:
+    """Settings of the search (the ``[init]`` table of trial.toml).
+
+    Attributes
+    ----------
+    orientation_deg : float
+        Largest rotation of the group from the reference orientation that is searched
+        (180: the whole sphere). The reference is the orientation of the given poses
+        (``--initial``, a start) when there are any, else the rest arrangement itself
+        (identity: the bones as they lie in the CT).
+    rotation_samples : int
+        Super-Fibonacci orientations over the whole sphere (the cone keeps its share).
+    coarse_mm, fine_mm : float
+        Pixel size at the group's centre of the search's coarse and refinement images, mm.
+    peaks : int
+        Best 2-D shifts per view paired to 3-D positions, per orientation.
+    candidates : int
+        Distinct poses refined at the coarse scale.
+    fine_candidates : int
+        Of those, refined again at ``fine_mm``.
+    max_evaluations : int
+        Nelder-Mead evaluations per refinement.
+    mask_mm : float
+        The subject's outline (where the views show air around it) is eroded by this much
+        and image gradients outside are ignored, so that the skin edge is not taken for a
+        bone's (:func:`~.coarse.body_mask`); negative: no mask.
+    arrangement : str
+        ``"meshes"``: the meshes are in one CT's coordinates (rest poses identity);
+        ``"initial"``: the trial's ``initial_pose`` of every bone gives the arrangement.
+    """
+
+    orientation_deg: float = 180.0
+    rotation_samples: int = 1000
+    coarse_mm: float = 2.0
+    fine_mm: float = 1.0
+    peaks: int = 4
+    candidates: int = 8
+    fine_candidates: int = 3
+    max_evaluations: int = 300
+    mask_mm: float = 8.0
+    arrangement: str = "meshes"
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.orientation_deg <= 180:
+            raise ValueError(f"orientation_deg: {self.orientation_deg} is not in 0..180")
+        if self.arrangement not in ("meshes", "initial"):
+            raise ValueError(f"arrangement: {self.arrangement!r} is not 'meshes' or 'initial'")
+        for name in ("rotation_samples", "peaks", "candidates", "fine_candidates",
+                     "max_evaluations"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name}: must be at least 1")
+            setattr(self, name, int(getattr(self, name)))
+        for name in ("coarse_mm", "fine_mm"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name}: must be positive")
+
+    @classmethod
+    def from_mapping(cls, table: Mapping[str, Any] | None, *, source: str = "[init]"
+                     ) -> InitOptions:
+        """Options from a trial's ``[init]`` table (unknown keys and bad values: InputError)."""
+        table = dict(table or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(table) - known)
+        if unknown:
+            raise InputError(f"{source}: unknown key(s) {', '.join(unknown)}; known: "
+                             f"{', '.join(sorted(known))}")
+        try:
+            return cls(**table)
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"{source}: {exc}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values, for the record."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(eq=False)
+class BoneGroup:
+    """Bones that move as one rigid body for the search.
+
+    Attributes
+    ----------
+    names : list of str
+        Bone names.
+    bones : list of BoneModel
+        Their models.
+    rest : list of (4, 4) ndarray
+        ``tf_group_bone``: each bone's pose in the group's frame.
+    search_faces : int
+        Faces of the decimated copies (``search_bones``) the coarse images are rendered
+        from (:func:`fluorotrack.models.meshing.decimate`); a coarse pixel is 1-2 mm, so
+        finer meshes only cost time.
+    """
+
+    names: list[str]
+    bones: list[BoneModel]
+    rest: list[np.ndarray]
+    search_faces: int = 1500
+    centre: np.ndarray = field(init=False)
+    radius: float = field(init=False)
+    search_bones: list[BoneModel] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.search_bones = []
+        for bone in self.bones:
+            v, f = bone.vertices, bone.faces
+            if len(f) > self.search_faces:
+                v, f = decimate(v, f, self.search_faces)
+            self.search_bones.append(BoneModel(name=bone.name, vertices=v, faces=f,
+                                               tf_model_anat=bone.tf_model_anat))
+        pts = np.concatenate([b.vertices @ r[:3, :3].T + r[:3, 3]
+                              for b, r in zip(self.bones, self.rest, strict=True)])
+        self.centre = pts.mean(axis=0)
+        self.radius = max(float(np.sqrt(((pts - self.centre) ** 2).sum(axis=1).mean())), 1.0)
+
+    def poses(self, tf_world_group: np.ndarray) -> list[np.ndarray]:
+        """``tf_world_bone`` of every bone for a group pose."""
+        return [compose(tf_world_group, r) for r in self.rest]
+
+    def centre_world(self, tf_world_group: np.ndarray) -> np.ndarray:
+        """The group's centre in world mm."""
+        return tf_world_group[:3, :3] @ self.centre + tf_world_group[:3, 3]
+
+
+@dataclass
+class Candidate:
+    """A group pose and its score (sum over views of the gradient correlation)."""
+
+    tf_world_group: np.ndarray
+    score: float
+    scale_mm: float
+    evaluations: int = 0
+
+
+def super_fibonacci(n: int) -> Rotation:
+    """``n`` rotations spread uniformly over SO(3) (super-Fibonacci spiral, Alexa 2022)."""
+    i = np.arange(n) + 0.5
+    s = i / n
+    r, big_r = np.sqrt(s), np.sqrt(1.0 - s)
+    alpha = 2.0 * np.pi * i / np.sqrt(2.0)
+    beta = 2.0 * np.pi * i / 1.533751168755204288118041
+    quat = np.stack([r * np.sin(alpha), r * np.cos(alpha), big_r * np.sin(beta),
+                     big_r * np.cos(beta)], axis=1)
+    return Rotation.from_quat(quat)
+
+
+def orientation_samples(options: InitOptions) -> np.ndarray:
+    """Rotations (K, 3, 3) relative to the reference: identity first, then the cone's share."""
+    rot = super_fibonacci(options.rotation_samples)
+    keep = np.degrees(rot.magnitude()) <= options.orientation_deg + 1e-9
+    mats = rot[keep].as_matrix() if np.any(keep) else np.zeros((0, 3, 3))
+    return np.concatenate([np.eye(3)[None], mats])
+
+
+def _group_pose(rotation: np.ndarray, group: BoneGroup, centre_world: np.ndarray) -> np.ndarray:
+    tf = np.eye(4)
+    tf[:3, :3] = rotation
+    tf[:3, 3] = centre_world - rotation @ group.centre
+    return tf
+
+
+def _translate(view_list: Sequence[CoarseView], group: BoneGroup, tf: np.ndarray,
+               peaks: int) -> tuple[float, np.ndarray]:
+    """Best 3-D position of the group (fixed orientation) from the views' shift maps."""
+    poses = group.poses(tf)
+    centre = group.centre_world(tf)
+    maps = []
+    for view in view_list:
+        roi = group_roi(view, group.search_bones, poses, margin_px=3.0 + 3.0 * view.sigma)
+        sm = shift_map(view, render_group(view, group.search_bones, poses, roi), roi)
+        if sm is None:
+            return -np.inf, centre
+        maps.append(sm)
+    a, b = view_list[0], view_list[1]
+    size = [max(m.ncc.shape) for m in maps[:2]]
+    pa = maps[0].peaks(peaks, max(size[0] // 40, 2))
+    pb = maps[1].peaks(peaks, max(size[1] // 40, 2))
+    ca, cb = project(a.P, centre[None])[0], project(b.P, centre[None])[0]
+    ia, ib = np.meshgrid(np.arange(len(pa)), np.arange(len(pb)), indexing="ij")
+    uv = np.stack([ca + pa[ia.ravel()], cb + pb[ib.ravel()]])
+    X = triangulate([a.P, b.P], uv, refine=False)
+    ok = np.all(np.isfinite(X), axis=1)
+    if not np.any(ok):
+        return -np.inf, centre
+    X = X[ok]
+    total = np.zeros(len(X))
+    for view, sm in zip(view_list, maps, strict=True):
+        c0 = project(view.P, centre[None])[0]
+        total += sm.at(project(view.P, X) - c0)
+    best = int(np.argmax(total))
+    return float(total[best]), X[best]
+
+
+def _distinct(a: np.ndarray, b: np.ndarray, group: BoneGroup, *, mm: float, deg: float) -> bool:
+    d = np.linalg.norm(group.centre_world(a) - group.centre_world(b))
+    cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
+    return bool(d > mm or math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))) > deg)
+
+
+def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
+                      reference: np.ndarray, options: InitOptions) -> list[Candidate]:
+    """Steps 1-2: every sampled orientation with its best position, best first (distinct).
+
+    Parameters
+    ----------
+    views : mapping of str to CoarseView
+        At least two views at the coarse scale.
+    group : BoneGroup
+        The bones and their arrangement.
+    reference : (4, 4) array
+        ``tf_world_group`` whose orientation is the cone's axis and whose centre is where the
+        group is rendered before the shift search.
+    options : InitOptions
+
+    Returns
+    -------
+    list of Candidate
+        At most ``options.candidates``, no two within 10 mm and 15 deg of each other.
+    """
+    view_list = list(views.values())
+    if len(view_list) < 2:
+        raise InputError("init: the search needs at least two camera views")
+    centre = group.centre_world(reference)
+    found = []
+    for rot in orientation_samples(options):
+        tf = _group_pose(rot @ reference[:3, :3], group, centre)
+        score, position = _translate(view_list, group, tf, options.peaks)
+        if np.isfinite(score):
+            found.append(Candidate(_group_pose(tf[:3, :3], group, position), score,
+                                   scale_mm=options.coarse_mm, evaluations=1))
+    found.sort(key=lambda c: -c.score)
+    kept: list[Candidate] = []
+    for cand in found:
+        if all(_distinct(cand.tf_world_group, k.tf_world_group, group, mm=10.0, deg=15.0)
+               for k in kept):
+            kept.append(cand)
+        if len(kept) >= options.candidates:
+            break
+    return kept
+
+
+def group_score(views: Mapping[str, CoarseView], group: BoneGroup, tf: np.ndarray,
+                rois: Mapping[str, Any] | None = None) -> float:
+    """Sum over views of the group's gradient correlation at ``tf_world_group``."""
+    poses = group.poses(tf)
+    total = 0.0
+    for c, view in views.items():
+        roi = rois[c] if rois is not None else group_roi(
+            view, group.search_bones, poses, margin_px=3.0 + 3.0 * view.sigma)
+        total += view_score(view, group.search_bones, poses, roi)
+    return total
+
+
+def refine_candidate(views: Mapping[str, CoarseView], group: BoneGroup, cand: Candidate,
+                     step_mm: float, options: InitOptions) -> Candidate:
+    """Nelder-Mead on the group's 6 parameters (rotations in mm of arc at its radius)."""
+    tf0 = cand.tf_world_group
+    centre = group.centre_world(tf0)
+    poses0 = group.poses(tf0)
+    rois = {}
+    for c, view in views.items():
+        base = group_roi(view, group.search_bones, poses0, margin_px=0.0)
+        pad = int(np.ceil(0.15 * max(base.width, base.height) + 3.0 + 3.0 * view.sigma))
+        rois[c] = type(base)(base.x0 - pad, base.y0 - pad, base.width + 2 * pad,
+                             base.height + 2 * pad)
+
+    def pose(x: np.ndarray) -> np.ndarray:
+        prm = np.concatenate([x[:3], x[3:] / group.radius])
+        return compose(params_to_transform(prm, centre), tf0)
+
+    simplex = np.vstack([np.zeros(6), np.eye(6) * step_mm])
+    res = minimize(lambda x: -group_score(views, group, pose(x), rois), np.zeros(6),
+                   method="Nelder-Mead",
+                   options={"initial_simplex": simplex, "maxfev": options.max_evaluations,
+                            "xatol": 0.05 * step_mm, "fatol": 1e-4})
+    return Candidate(pose(res.x), -float(res.fun), cand.scale_mm,
+                     cand.evaluations + int(res.nfev))
+
+
+def distinct_alternatives(best: Candidate, others: Sequence[Candidate], group: BoneGroup,
+                          ) -> list[Candidate]:
+    """The candidates whose pose differs from ``best`` by more than 5 mm or 10 deg."""
+    return [c for c in others if c is not best
+            and _distinct(c.tf_world_group, best.tf_world_group, group, mm=5.0, deg=10.0)]
+
+
+def refine_bones(views: Mapping[str, CoarseView], group: BoneGroup, tf_world_group: np.ndarray,
+                 step_mm: float, options: InitOptions) -> list[np.ndarray]:
+    """Each bone refined alone (Nelder-Mead, 6 parameters) from its place in the group pose.
+
+    The group's rest arrangement is only approximately that of the frame (a joint moves a
+    little): this stage lets every bone follow its own image before the registration.
+    """
+    out = []
+    for name, bone, tf in zip(group.names, group.search_bones, group.poses(tf_world_group),
+                              strict=True):
+        single = BoneGroup([name], [bone], [tf], search_faces=max(len(bone.faces), 1))
+        cand = refine_candidate(views, single, Candidate(np.eye(4), 0.0, step_mm), step_mm,
+                                options)
+        out.append(compose(cand.tf_world_group, tf))
+    return out
