@@ -95,7 +95,9 @@ def initial_poses(trial: Any, frames: list[int], path: Path | None
         Chosen frames.
     path : Path or None
         A poses.csv with one row per frame and bone, or None for the trial's
-        ``initial_pose`` (the same for every frame).
+        ``initial_pose`` (the same for every frame); a bone without one is found in each
+        frame by the search of ``fluorotrack init``
+        (:func:`fluorotrack.pipeline.initialize.missing_initial_poses`).
 
     Returns
     -------
@@ -105,10 +107,11 @@ def initial_poses(trial: Any, frames: list[int], path: Path | None
     if path is None:
         missing = [b for b in bones if trial.bones[b].initial_pose is None]
         if missing:
-            raise InputError(
-                f"{trial.path}: bone(s) {', '.join(missing)} have no initial_pose; "
-                "give --initial POSES.csv"
-            )
+            from fluorotrack.pipeline.initialize import missing_initial_poses
+
+            info(f"bone(s) {', '.join(missing)} have no initial_pose: searching for them "
+                 "in every frame (fluorotrack init; docs/initialization.md)")
+            return missing_initial_poses(trial, frames)
         return {f: {b: trial.bones[b].initial_pose for b in bones} for f in frames}
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
 

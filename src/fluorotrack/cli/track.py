@@ -68,6 +68,21 @@ def run(args: argparse.Namespace) -> int:
     initial = None
     if args.initial is not None:
         initial = _initial_from(args.initial, order[0], list(tracker.bones))
+    elif args.resume and (args.output / "track.json").is_file() and any(
+            s.initial_pose is None for s in trial.bones.values()):
+        import json
+
+        import numpy as np
+
+        stored = json.loads((args.output / "track.json").read_text()).get("initial") or {}
+        initial = {n: np.asarray(t, dtype=np.float64) for n, t in stored.items()}
+    elif not args.resume and any(s.initial_pose is None for s in trial.bones.values()):
+        from fluorotrack.pipeline.initialize import missing_initial_poses
+
+        missing = [n for n, s in trial.bones.items() if s.initial_pose is None]
+        info(f"bone(s) {', '.join(missing)} have no initial_pose: searching for them in "
+             f"frame {order[0]} (fluorotrack init; docs/initialization.md)")
+        initial = missing_initial_poses(trial, [order[0]])[order[0]]
     elif order[0] != 0 and not args.resume:
         info(f"[yellow]note:[/] starting at frame {order[0]} from the trial's initial_pose "
              "(given for frame 0); use --initial POSES_CSV to start from tracked poses")

@@ -78,26 +78,31 @@ class CoarseView:
         return self.gx.shape  # type: ignore[return-value]
 
 
-def body_mask(image: np.ndarray, erode_px: int) -> np.ndarray | None:
+def body_mask(image: np.ndarray, erode_px: int, min_area_px: float = 0.0
+              ) -> np.ndarray | None:
     """Pixels of the subject, eroded, where the image also shows air; None where it does not.
 
     Air is taken to be present when at least 5 % of the pixels lie within 3 % of the
     intensity range from the darkest value (attenuation images: air is darkest); the
     subject is then what Otsu's threshold puts above the air, eroded by ``erode_px`` so
-    that the strong skin-to-air edge does not count as a bone edge.
+    that the strong skin-to-air edge does not count as a bone edge. A subject smaller than
+    ``min_area_px`` is taken to be the bones alone (no soft tissue around them): None.
     """
     lo, hi = float(image.min()), float(image.max())
     if hi <= lo or np.mean(image <= lo + 0.03 * (hi - lo)) < 0.05:
         return None
     u8 = np.round(255.0 * (image - lo) / (hi - lo)).astype(np.uint8)
     _, mask = cv2.threshold(u8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    if float(mask.sum()) < min_area_px:
+        return None
     if erode_px > 0:
         mask = cv2.erode(mask, np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8))
     return mask.astype(np.float32)
 
 
 def coarse_view(name: str, camera: Camera, attenuation: np.ndarray, factor: float, *,
-                sigma: float = 1.0, mask_erode_px: int = 0) -> CoarseView:
+                sigma: float = 1.0, mask_erode_px: int = 0, mask_min_area_px: float = 0.0
+                ) -> CoarseView:
     """Reduce one camera's attenuation image ``factor`` times (area average) and differentiate.
 
     Parameters
@@ -115,6 +120,8 @@ def coarse_view(name: str, camera: Camera, attenuation: np.ndarray, factor: floa
     mask_erode_px : int, optional
         Erosion of the subject's mask (:func:`body_mask`); the gradients outside the eroded
         mask are set to 0. Negative: no mask.
+    mask_min_area_px : float, optional
+        Smallest subject (coarse px) the mask is used for (:func:`body_mask`).
 
     Returns
     -------
@@ -128,7 +135,7 @@ def coarse_view(name: str, camera: Camera, attenuation: np.ndarray, factor: floa
     if sigma > 0:
         small = cv2.GaussianBlur(small, (0, 0), sigmaX=sigma, sigmaY=sigma)
     gx, gy = _sobel(small)
-    mask = body_mask(small, mask_erode_px) if mask_erode_px >= 0 else None
+    mask = body_mask(small, mask_erode_px, mask_min_area_px) if mask_erode_px >= 0 else None
     if mask is not None:
         gx, gy = gx * mask, gy * mask
     P = scaled_projection(camera.P, w / size[0], h / size[1])
@@ -154,7 +161,7 @@ def group_roi(view: CoarseView, bones: Sequence[BoneModel], poses: Sequence[np.n
 
 def render_group(view: CoarseView, bones: Sequence[BoneModel], poses: Sequence[np.ndarray],
                  roi: Roi) -> np.ndarray:
-    """Summed path length (mm) of the bones through each pixel of ``roi``, blurred by sigma."""
+    """Return the bones' summed path length (mm) through each pixel of ``roi``, blurred."""
     out = np.zeros((roi.height, roi.width))
     for bone, tf in zip(bones, poses, strict=True):
         pts = bone.vertices @ tf[:3, :3].T + tf[:3, 3]
@@ -220,7 +227,7 @@ class ShiftMap:
         return out
 
     def peaks(self, count: int, radius: int) -> np.ndarray:
-        """The ``count`` highest local maxima, at least ``radius`` px apart, as shifts (u, v)."""
+        """Return the ``count`` best local maxima, ``radius`` px apart, as shifts (u, v)."""
         size = 2 * max(int(radius), 1) + 1
         local = self.ncc >= cv2.dilate(self.ncc, np.ones((size, size), np.uint8))
         ys, xs = np.nonzero(local)
@@ -245,8 +252,8 @@ def shift_map(view: CoarseView, template: np.ndarray, roi: Roi) -> ShiftMap | No
 
 
 def coarse_views(registrar: object, images: Mapping[str, np.ndarray], cameras: Mapping[str, Camera],
-                 centre: np.ndarray, mm_per_px: float, *, mask_mm: float = 8.0
-                 ) -> dict[str, CoarseView]:
+                 centre: np.ndarray, mm_per_px: float, *, mask_mm: float = 8.0,
+                 group_radius_mm: float = 0.0) -> dict[str, CoarseView]:
     """Coarse views of a frame at about ``mm_per_px`` mm per pixel at ``centre``.
 
     Parameters
@@ -263,6 +270,9 @@ def coarse_views(registrar: object, images: Mapping[str, np.ndarray], cameras: M
         Target pixel size at ``centre``.
     mask_mm : float, optional
         Erosion of the subject's mask, mm at ``centre`` (:func:`body_mask`); negative: none.
+    group_radius_mm : float, optional
+        Radius of the bones' group: the mask is used only for a subject larger than 2 disks
+        of that radius (else the images show the bones alone).
 
     Returns
     -------
@@ -273,5 +283,6 @@ def coarse_views(registrar: object, images: Mapping[str, np.ndarray], cameras: M
         factor = mm_per_px * px_per_mm(cam, np.asarray(centre, dtype=np.float64))
         att = registrar.attenuation_image(c, images[c])  # type: ignore[attr-defined]
         erode = int(round(mask_mm / mm_per_px)) if mask_mm >= 0 else -1
-        out[c] = coarse_view(c, cam, att, factor, mask_erode_px=erode)
+        area = 2.0 * np.pi * (group_radius_mm / mm_per_px) ** 2
+        out[c] = coarse_view(c, cam, att, factor, mask_erode_px=erode, mask_min_area_px=area)
     return out

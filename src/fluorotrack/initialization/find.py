@@ -79,7 +79,7 @@ class InitResult:
 def rest_arrangement(names: Sequence[str], initial: Mapping[str, np.ndarray | None],
                      options: InitOptions, *, source: str = "trial") -> list[np.ndarray]:
     """``tf_group_bone`` of every bone: identity (``"meshes"``) or the initial poses."""
-    if options.arrangement == "meshes":
+    if options.arrangement in ("meshes", "separate"):
         return [np.eye(4) for _ in names]
     missing = [n for n in names if initial.get(n) is None]
     if missing:
@@ -88,8 +88,14 @@ def rest_arrangement(names: Sequence[str], initial: Mapping[str, np.ndarray | No
     return [np.asarray(initial[n], dtype=np.float64) for n in names]
 
 
+def separate(group: BoneGroup) -> list[BoneGroup]:
+    """Return one group per bone (``arrangement = "separate"``: no common CT frame)."""
+    return [BoneGroup([n], [group.bones[i]], [group.rest[i]], search_faces=group.search_faces)
+            for i, n in enumerate(group.names)]
+
+
 def group_pose_from(poses: Mapping[str, np.ndarray], group: BoneGroup) -> np.ndarray:
-    """The group pose that best explains some bones' poses (rigid fit of their vertices)."""
+    """Return the group pose that best explains some bones' poses (rigid fit of their vertices)."""
     src, dst = [], []
     for name, bone, rest in zip(group.names, group.bones, group.rest, strict=True):
         if name in poses:
@@ -103,7 +109,7 @@ def group_pose_from(poses: Mapping[str, np.ndarray], group: BoneGroup) -> np.nda
 
 
 def field_of_view_centre(cameras: Mapping[str, Any]) -> np.ndarray:
-    """The point nearest to every camera's central ray (where the views' fields overlap)."""
+    """Return the point nearest to every camera's central ray (where the views' fields overlap)."""
     Ps = [np.asarray(c.P, dtype=np.float64) for c in cameras.values()]
     uv = np.array([[[(c.width - 1) / 2.0, (c.height - 1) / 2.0]] for c in cameras.values()])
     X = triangulate(Ps, uv, refine=False)[0]
@@ -164,8 +170,9 @@ def _bone_margins(views: Mapping[str, CoarseView], group: BoneGroup, best: Candi
 
 def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
                  options: InitOptions, reference: np.ndarray | None = None
-                 ) -> tuple[Candidate, list[np.ndarray], dict[str, float], dict[str, Any], dict[str, float]]:
-    """The group search: scan, coarse and fine refinement of the group, then of each bone.
+                 ) -> tuple[Candidate, list[np.ndarray], dict[str, float], dict[str, Any],
+                            dict[str, float]]:
+    """Run the group search: scan, coarse and fine refinement of the group, then of each bone.
 
     Returns
     -------
@@ -185,7 +192,7 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
         reference[:3, 3] = field_of_view_centre(cameras) - group.centre
     centre = group.centre_world(reference)
     coarse = coarse_views(registrar, images, cameras, centre, options.coarse_mm,
-                          mask_mm=options.mask_mm)
+                          mask_mm=options.mask_mm, group_radius_mm=group.radius)
     found = scan_orientations(coarse, group, reference, options)
     if not found:
         raise InputError("init: the group projects outside the images at every orientation")
@@ -194,7 +201,8 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
                       for c in found), key=lambda c: -c.score)
     t2 = time.perf_counter()
     fine = coarse_views(registrar, images, cameras, group.centre_world(refined[0].tf_world_group),
-                        options.fine_mm, mask_mm=options.mask_mm)
+                        options.fine_mm, mask_mm=options.mask_mm,
+                        group_radius_mm=group.radius)
     finals = sorted((refine_candidate(fine, group, c, 2.0 * options.fine_mm, options)
                      for c in refined[: options.fine_candidates]), key=lambda c: -c.score)
     best = finals[0]
@@ -209,7 +217,8 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
         "scan_scores": [c.score for c in found],
         "coarse_scores": [c.score for c in refined],
         "fine_scores": [c.score for c in finals],
-        "evaluations": int(sum(c.evaluations for c in refined) + sum(c.evaluations for c in finals)),
+        "evaluations": int(sum(c.evaluations for c in refined)
+                           + sum(c.evaluations for c in finals)),
     }
     seconds = {"scan": t1 - t0, "coarse": t2 - t1, "fine": t3 - t2, "bones": t4 - t3}
     return best, bones, confidence, record, seconds
@@ -263,9 +272,17 @@ def find_poses(
         confidence = {n: (1.0 if n in known else float("nan")) for n in group.names}
     else:
         method = "search"
-        _, bones, confidence, record, seconds = search_group(registrar, images, group, options,
-                                                             prior)
-        starts = dict(zip(group.names, bones, strict=True))
+        starts, confidence = {}, {}
+        parts = separate(group) if options.arrangement == "separate" else [group]
+        for part in parts:
+            _, bones, conf, rec, sec = search_group(
+                registrar, images, part, options,
+                None if prior is None or len(parts) > 1 else prior)
+            starts.update(zip(part.names, bones, strict=True))
+            confidence.update(conf)
+            record = rec if len(parts) == 1 else {**record, ",".join(part.names): rec}
+            for key, value in sec.items():
+                seconds[key] = seconds.get(key, 0.0) + value
     t = time.perf_counter()
     prepared = registrar.prepare(images, frame=frame)
     result = registrar.register(prepared, starts, frame=frame)
@@ -282,6 +299,6 @@ def relative_to(tf_world_group: np.ndarray, group: BoneGroup, name: str) -> np.n
 
 
 def group_from_bones(bones: Mapping[str, Any], rest: Sequence[np.ndarray]) -> BoneGroup:
-    """A :class:`BoneGroup` of the registrar's bones in their order."""
+    """Return a :class:`BoneGroup` of the registrar's bones in their order."""
     return BoneGroup(list(bones), list(bones.values()), [np.asarray(r) for r in rest])
 

@@ -60,6 +60,8 @@ class InitOptions:
         Pixel size at the group's centre of the search's coarse and refinement images, mm.
     peaks : int
         Best 2-D shifts per view paired to 3-D positions, per orientation.
+    positions : int
+        Best 3-D positions kept per orientation (5 mm apart).
     candidates : int
         Distinct poses refined at the coarse scale.
     fine_candidates : int
@@ -72,14 +74,17 @@ class InitOptions:
         bone's (:func:`~.coarse.body_mask`); negative: no mask.
     arrangement : str
         ``"meshes"``: the meshes are in one CT's coordinates (rest poses identity);
-        ``"initial"``: the trial's ``initial_pose`` of every bone gives the arrangement.
+        ``"initial"``: the trial's ``initial_pose`` of every bone gives the arrangement;
+        ``"separate"``: no common frame (e.g. one partial CT volume per bone): each bone
+        is searched alone.
     """
 
     orientation_deg: float = 180.0
     rotation_samples: int = 1000
-    coarse_mm: float = 2.0
-    fine_mm: float = 1.0
-    peaks: int = 4
+    coarse_mm: float = 1.0
+    fine_mm: float = 0.5
+    peaks: int = 8
+    positions: int = 3
     candidates: int = 8
     fine_candidates: int = 3
     max_evaluations: int = 300
@@ -89,9 +94,10 @@ class InitOptions:
     def __post_init__(self) -> None:
         if not 0 <= self.orientation_deg <= 180:
             raise ValueError(f"orientation_deg: {self.orientation_deg} is not in 0..180")
-        if self.arrangement not in ("meshes", "initial"):
-            raise ValueError(f"arrangement: {self.arrangement!r} is not 'meshes' or 'initial'")
-        for name in ("rotation_samples", "peaks", "candidates", "fine_candidates",
+        if self.arrangement not in ("meshes", "initial", "separate"):
+            raise ValueError(f"arrangement: {self.arrangement!r} is not 'meshes', 'initial' "
+                             "or 'separate'")
+        for name in ("rotation_samples", "peaks", "positions", "candidates", "fine_candidates",
                      "max_evaluations"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: must be at least 1")
@@ -164,7 +170,7 @@ class BoneGroup:
         return [compose(tf_world_group, r) for r in self.rest]
 
     def centre_world(self, tf_world_group: np.ndarray) -> np.ndarray:
-        """The group's centre in world mm."""
+        """Return the group's centre in world mm."""
         return tf_world_group[:3, :3] @ self.centre + tf_world_group[:3, 3]
 
 
@@ -206,8 +212,13 @@ def _group_pose(rotation: np.ndarray, group: BoneGroup, centre_world: np.ndarray
 
 
 def _translate(view_list: Sequence[CoarseView], group: BoneGroup, tf: np.ndarray,
-               peaks: int) -> tuple[float, np.ndarray]:
-    """Best 3-D position of the group (fixed orientation) from the views' shift maps."""
+               peaks: int, keep: int) -> list[tuple[float, np.ndarray]]:
+    """Best 3-D positions of the group (fixed orientation) from the views' shift maps.
+
+    Returns up to ``keep`` (score, centre) pairs, best first, at least 5 mm apart: a chain
+    of similar bones (vertebrae) also matches one bone further along it, and only the finer
+    stages tell the two apart.
+    """
     poses = group.poses(tf)
     centre = group.centre_world(tf)
     maps = []
@@ -215,26 +226,29 @@ def _translate(view_list: Sequence[CoarseView], group: BoneGroup, tf: np.ndarray
         roi = group_roi(view, group.search_bones, poses, margin_px=3.0 + 3.0 * view.sigma)
         sm = shift_map(view, render_group(view, group.search_bones, poses, roi), roi)
         if sm is None:
-            return -np.inf, centre
+            return []
         maps.append(sm)
     a, b = view_list[0], view_list[1]
-    size = [max(m.ncc.shape) for m in maps[:2]]
-    pa = maps[0].peaks(peaks, max(size[0] // 40, 2))
-    pb = maps[1].peaks(peaks, max(size[1] // 40, 2))
+    pa = maps[0].peaks(peaks, 2)
+    pb = maps[1].peaks(peaks, 2)
     ca, cb = project(a.P, centre[None])[0], project(b.P, centre[None])[0]
     ia, ib = np.meshgrid(np.arange(len(pa)), np.arange(len(pb)), indexing="ij")
     uv = np.stack([ca + pa[ia.ravel()], cb + pb[ib.ravel()]])
     X = triangulate([a.P, b.P], uv, refine=False)
-    ok = np.all(np.isfinite(X), axis=1)
-    if not np.any(ok):
-        return -np.inf, centre
-    X = X[ok]
+    X = X[np.all(np.isfinite(X), axis=1)]
+    if not len(X):
+        return []
     total = np.zeros(len(X))
     for view, sm in zip(view_list, maps, strict=True):
         c0 = project(view.P, centre[None])[0]
         total += sm.at(project(view.P, X) - c0)
-    best = int(np.argmax(total))
-    return float(total[best]), X[best]
+    out: list[tuple[float, np.ndarray]] = []
+    for i in np.argsort(-total):
+        if all(np.linalg.norm(X[i] - x) > 5.0 for _, x in out):
+            out.append((float(total[i]), X[i]))
+        if len(out) >= keep:
+            break
+    return out
 
 
 def _distinct(a: np.ndarray, b: np.ndarray, group: BoneGroup, *, mm: float, deg: float) -> bool:
@@ -245,7 +259,7 @@ def _distinct(a: np.ndarray, b: np.ndarray, group: BoneGroup, *, mm: float, deg:
 
 def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
                       reference: np.ndarray, options: InitOptions) -> list[Candidate]:
-    """Steps 1-2: every sampled orientation with its best position, best first (distinct).
+    """Scan (steps 1-2): every sampled orientation with its best position, best first (distinct).
 
     Parameters
     ----------
@@ -270,8 +284,8 @@ def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
     found = []
     for rot in orientation_samples(options):
         tf = _group_pose(rot @ reference[:3, :3], group, centre)
-        score, position = _translate(view_list, group, tf, options.peaks)
-        if np.isfinite(score):
+        for score, position in _translate(view_list, group, tf, options.peaks,
+                                          options.positions):
             found.append(Candidate(_group_pose(tf[:3, :3], group, position), score,
                                    scale_mm=options.coarse_mm, evaluations=1))
     found.sort(key=lambda c: -c.score)
@@ -325,7 +339,7 @@ def refine_candidate(views: Mapping[str, CoarseView], group: BoneGroup, cand: Ca
 
 def distinct_alternatives(best: Candidate, others: Sequence[Candidate], group: BoneGroup,
                           ) -> list[Candidate]:
-    """The candidates whose pose differs from ``best`` by more than 5 mm or 10 deg."""
+    """Return the candidates whose pose differs from ``best`` by more than 5 mm or 10 deg."""
     return [c for c in others if c is not best
             and _distinct(c.tf_world_group, best.tf_world_group, group, mm=5.0, deg=10.0)]
 

@@ -34,7 +34,7 @@ TRIAL_FORMAT = "fluorotrack-trial/1"
 #: Allowed top-level keys.
 TOP_KEYS = (
     "format", "name", "frame_rate", "description", "truth",
-    "cameras", "bones", "registration", "tracking", "simulation",
+    "cameras", "bones", "registration", "tracking", "init", "simulation",
 )  # fmt: skip
 #: Allowed keys of a ``[cameras.NAME]`` table.
 CAMERA_KEYS = (
@@ -141,7 +141,8 @@ class Trial:
     truth : Path or None
         poses.csv of the true poses, if given.
     options : dict
-        ``{"registration": {...}, "tracking": {...}}``: the raw tables, validated by those
+        ``{"registration": {...}, "tracking": {...}, "init": {...}}``: the raw tables,
+        validated by those
         layers.
     simulation : dict
         The raw ``[simulation]`` table (settings of a simulated trial, for the record).
@@ -515,7 +516,7 @@ def load_trial(path: str | os.PathLike[str]) -> Trial:
     bones = {bone: _bone(ctx, bone, bone_doc) for bone, bone_doc in bones_doc.items()}
 
     options = {}
-    for key in ("registration", "tracking"):
+    for key in ("registration", "tracking", "init"):
         options[key] = dict(_table(ctx, f"[{key}]", doc.get(key, {})))
     simulation = dict(_table(ctx, "[simulation]", doc.get("simulation", {})))
     return Trial(

@@ -1,0 +1,257 @@
+"""Capture range: how far from the truth a start may be, local solver alone vs the search.
+
+Figures (issue 14):
+
+- For each start error ``L`` in :data:`LEVELS` (2, 5, 10, 15, 20): every bone of every frame
+  is started ``L`` mm (random direction) and ``L`` deg (random axis) from its true pose,
+  independently per bone, seeded; the rate of bone-frames that end within
+  :data:`SUCCESS_MM` / :data:`SUCCESS_DEG` of the truth (distance of the anatomical origins;
+  angle of ``R_true^T R_est``):
+
+  - ``local``: the registration of ``fluorotrack register`` (``RECOMMENDED_SETTINGS``)
+    from those starts;
+  - ``search``: ``fluorotrack init``'s group search with the starts as its prior (the group
+    pose fitted to them is the reference; orientations within ``--cone`` deg of it;
+    translation from the views' shift maps over the whole image), then the same
+    registration.
+
+  ``truth`` is the registration started at the truth: the ceiling the success criterion
+  allows on these images.
+- ``no-initial``: no start at all, only the meshes and the trial: the search over
+  orientations within ``--orientation-deg`` of the CT's own orientation (180: the whole
+  sphere), per frame; the rate and the errors of every bone-frame, seconds per frame.
+- A plot of the rates (``--plot PNG``; ``docs/images/capture-range.png``).
+
+Trials: ``--trial PATH`` (repeat), default the simulated ``spine4-static`` and ``single-L1``
+at ``--binning`` (cached under ``cache_dir()/bench-capture``). Seconds are wall time on the
+machine of the run, next to the local solver's in the same run. ``--smoke``: single-L1 at
+binning 8, one frame, levels 2 and 20 (figures mean nothing).
+
+Run: ``python benchmarks/bench_capture.py [--smoke]`` (table on stderr, JSON on stdout) or
+``python -m benchmarks capture``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+#: Start errors, mm and deg at once.
+LEVELS = (2.0, 5.0, 10.0, 15.0, 20.0)
+#: A bone-frame is a success within this distance and angle of the truth.
+SUCCESS_MM = 0.5
+SUCCESS_DEG = 0.5
+
+
+def _trial(preset: str, binning: int, frames: int | None) -> Path:
+    from fluorotrack.data import cache_dir
+    from fluorotrack.pipeline.simulate import simulate_trial
+    from fluorotrack.simulate.geometry import BiplaneGeometry
+    from fluorotrack.simulate.trial import SimulationOptions
+
+    folder = cache_dir() / "bench-capture" / f"{preset}-b{binning}-f{frames or 'default'}"
+    if not (folder / "simulation.json").is_file():
+        print(f"simulating {preset} (binning {binning}) into {folder}", file=sys.stderr,
+              flush=True)
+        simulate_trial(folder, SimulationOptions(preset=preset, frames=frames, calibration=False,
+                                                 geometry=BiplaneGeometry(binning=binning)))
+    return folder
+
+
+def pose_error(tf: np.ndarray, truth: np.ndarray, centre: np.ndarray) -> tuple[float, float]:
+    """Distance (mm) of a model point and angle (deg) between two poses."""
+    d = (tf[:3, :3] - truth[:3, :3]) @ centre + tf[:3, 3] - truth[:3, 3]
+    cos = (np.trace(tf[:3, :3].T @ truth[:3, :3]) - 1.0) / 2.0
+    return float(np.linalg.norm(d)), float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def perturbed(truth: np.ndarray, centre: np.ndarray, level: float,
+              rng: np.random.Generator) -> np.ndarray:
+    """``truth`` moved ``level`` mm in a random direction and turned ``level`` deg."""
+    from fluorotrack.geometry.transforms import compose, params_to_transform
+
+    d = rng.normal(size=3)
+    a = rng.normal(size=3)
+    prm = np.concatenate([d * level / np.linalg.norm(d),
+                          a * np.radians(level) / np.linalg.norm(a)])
+    world_centre = truth[:3, :3] @ centre + truth[:3, 3]
+    return compose(params_to_transform(prm, world_centre), truth)
+
+
+def _scores(errors: list[tuple[float, float]]) -> dict:
+    arr = np.array(errors, dtype=np.float64).reshape(-1, 2)
+    ok = (arr[:, 0] <= SUCCESS_MM) & (arr[:, 1] <= SUCCESS_DEG)
+    return {"rate": float(ok.mean()) if len(ok) else float("nan"), "n": int(len(ok)),
+            "median_mm": float(np.median(arr[:, 0])), "median_deg": float(np.median(arr[:, 1])),
+            "errors": arr.round(4).tolist()}
+
+
+def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: float,
+               orientation_deg: float, seed: int, rotation_samples: int) -> dict:
+    from fluorotrack.initialization.find import find_poses, group_from_bones, group_pose_from
+    from fluorotrack.io.poses import poses_by_bone, read_poses_csv
+    from fluorotrack.io.trial import load_trial
+    from fluorotrack.pipeline.initialize import default_registrar, init_options
+
+    trial = load_trial(path)
+    registrar = default_registrar(trial)
+    names = list(registrar.bones)
+    truth = poses_by_bone(read_poses_csv(trial.truth))
+    centres = {n: registrar.bones[n].centroid for n in names}
+    group = group_from_bones(registrar.bones, [np.eye(4)] * len(names))
+    base = init_options(trial)
+    common = {**base.to_dict(), "rotation_samples": rotation_samples}
+    prior_opts = type(base)(**{**common, "orientation_deg": cone})
+    blind_opts = type(base)(**{**common, "orientation_deg": orientation_deg})
+    rng = np.random.default_rng(seed)
+    runs: dict = {"truth": {}, "local": {}, "search": {}}
+    seconds: dict = {"local": [], "search": [], "no-initial": []}
+    blind = []
+    for k in frames:
+        images = trial.read_frame(k)
+        prepared = registrar.prepare(images, frame=k)
+        true_k = {n: truth[n][k] for n in names}
+        res = registrar.register(prepared, true_k, frame=k)
+        runs["truth"].setdefault("0", []).extend(
+            pose_error(res.poses[n], true_k[n], centres[n]) for n in names)
+        for level in levels:
+            starts = {n: perturbed(true_k[n], centres[n], level, rng) for n in names}
+            t0 = time.perf_counter()
+            res = registrar.register(prepared, starts, frame=k)
+            seconds["local"].append(time.perf_counter() - t0)
+            runs["local"].setdefault(f"{level:g}", []).extend(
+                pose_error(res.poses[n], true_k[n], centres[n]) for n in names)
+            t0 = time.perf_counter()
+            found = find_poses(registrar, images, group, prior_opts, frame=k,
+                               prior=group_pose_from(starts, group))
+            seconds["search"].append(time.perf_counter() - t0)
+            runs["search"].setdefault(f"{level:g}", []).extend(
+                pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
+        t0 = time.perf_counter()
+        found = find_poses(registrar, images, group, blind_opts, frame=k)
+        seconds["no-initial"].append(time.perf_counter() - t0)
+        blind.extend(pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
+    out = {"trial": str(path), "bones": names, "frames": frames,
+           "image_px": [trial.cameras[c].width for c in trial.cameras],
+           "cone_deg": cone, "orientation_deg": orientation_deg,
+           "seconds_per_frame": {m: float(np.median(s)) for m, s in seconds.items() if s}}
+    for method, per in runs.items():
+        out[method] = {level: _scores(errs) for level, errs in per.items()}
+    out["no-initial"] = _scores(blind)
+    return out
+
+
+def _table(run: dict) -> str:
+    lines = [f"capture range: {Path(run['trial']).name} ({', '.join(run['bones'])}), frames "
+             f"{run['frames']}, success = within {SUCCESS_MM} mm / {SUCCESS_DEG} deg",
+             f"{'start error':>12} {'local':>8} {'search':>8}"]
+    for level in run["local"]:
+        lines.append(f"{level + ' mm/deg':>12} {run['local'][level]['rate']:8.0%} "
+                     f"{run['search'][level]['rate']:8.0%}")
+    lines.append(f"{'from truth':>12} {run['truth']['0']['rate']:8.0%}")
+    blind = run["no-initial"]
+    lines.append(f"no initial pose (orientations within {run['orientation_deg']:g} deg): "
+                 f"{blind['rate']:.0%} of {blind['n']} bone-frames, median "
+                 f"{blind['median_mm']:.2f} mm / {blind['median_deg']:.2f} deg")
+    sec = run["seconds_per_frame"]
+    lines.append("seconds per frame (median): " + ", ".join(f"{m} {s:.1f}" for m, s in sec.items()))
+    return "\n".join(lines)
+
+
+def plot(runs: list[dict], path: Path) -> Path:
+    """Success rate against start error, local vs search, one line pair per trial."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 3.8), dpi=120)
+    for i, run in enumerate(runs):
+        name = Path(run["trial"]).name
+        levels = [float(k) for k in run["local"]]
+        colour = f"C{i}"
+        ax.plot(levels, [100 * v["rate"] for v in run["local"].values()], "o--", color=colour,
+                label=f"{name}: local solver")
+        ax.plot(levels, [100 * v["rate"] for v in run["search"].values()], "s-", color=colour,
+                label=f"{name}: with the search")
+    ax.axhline(95, color="0.6", lw=0.8)
+    ax.axhline(80, color="0.6", lw=0.8)
+    ax.set_xlabel("start error (mm and deg)")
+    ax.set_ylabel(f"bone-frames within {SUCCESS_MM} mm / {SUCCESS_DEG} deg (%)")
+    ax.set_ylim(-3, 103)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Run the benchmark; print tables on stderr; return the figures."""
+    parser = argparse.ArgumentParser(prog="bench_capture", description=__doc__.split("\n")[0])
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes (figures mean nothing)")
+    parser.add_argument("--trial", action="append", default=None, help="trial folder (repeat)")
+    parser.add_argument("--binning", type=int, default=4, help="detector binning (4: 672 px)")
+    parser.add_argument("--frames", type=int, default=None, help="first N frames only")
+    parser.add_argument("--cone", type=float, default=45.0,
+                        help="orientations searched around the starts' group pose, deg")
+    parser.add_argument("--orientation-deg", type=float, default=45.0,
+                        help="orientations searched without a start, deg from the CT's")
+    parser.add_argument("--rotation-samples", type=int, default=4000,
+                        help="InitOptions.rotation_samples (over the whole sphere; a 45 deg "
+                        "cone keeps about 2.5 %%)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--plot", type=Path, default=None, help="PNG of the rates")
+    parser.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes")
+    parser.add_argument("--runs-json", type=Path, default=None,
+                        help="write every bone-frame's errors here (JSON)")
+    args = parser.parse_args(argv)
+    levels = LEVELS
+    if args.smoke:
+        paths, levels, n = [_trial("single-L1", 8, 1)], (2.0, 20.0), 1
+        args.rotation_samples = 1000
+    else:
+        paths = [Path(p) for p in args.trial] if args.trial else [
+            _trial("spine4-static", args.binning, None), _trial("single-L1", args.binning, None)]
+        n = args.frames
+    from concurrent.futures import ProcessPoolExecutor
+
+    from fluorotrack.io.trial import load_trial
+
+    plan = [(path, list(range(load_trial(path).n_frames if n is None else n)), levels,
+             args.cone, args.orientation_deg, args.seed, args.rotation_samples)
+            for path in paths]
+    if args.jobs > 1 and len(plan) > 1:
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            runs = list(pool.map(_run_trial, *zip(*plan, strict=True)))
+    else:
+        runs = [_run_trial(*p) for p in plan]
+    for run in runs:
+        print(_table(run), file=sys.stderr, flush=True)
+    if args.plot is not None:
+        plot(runs, args.plot)
+    if args.runs_json is not None:
+        args.runs_json.write_text(json.dumps(runs))
+    figures: dict = {}
+    for run in runs:
+        key = Path(run["trial"]).name
+        figures[key] = {
+            **{f"local_{k}": v["rate"] for k, v in run["local"].items()},
+            **{f"search_{k}": v["rate"] for k, v in run["search"].items()},
+            "from_truth": run["truth"]["0"]["rate"],
+            "no_initial": run["no-initial"]["rate"],
+            "no_initial_median_mm": run["no-initial"]["median_mm"],
+            "no_initial_median_deg": run["no-initial"]["median_deg"],
+            **{f"seconds_{m}": s for m, s in run["seconds_per_frame"].items()},
+        }
+    return figures
+
+
+if __name__ == "__main__":
+    print(json.dumps(main(sys.argv[1:]), indent=2))

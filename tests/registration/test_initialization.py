@@ -1,0 +1,138 @@
+"""Automatic initialisation on ray-cast phantoms: picks, and the group search (no swaps)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fluorotrack.errors import InputError
+from fluorotrack.geometry.transforms import compose, params_to_transform
+from fluorotrack.initialization.find import (
+    field_of_view_centre,
+    find_poses,
+    group_from_bones,
+    pose_from_picks,
+)
+from fluorotrack.initialization.search import InitOptions, super_fibonacci
+from fluorotrack.io.picks import BonePicks
+from fluorotrack.registration.solve import (
+    RECOMMENDED_SETTINGS,
+    FrameRegistrar,
+    RegistrationOptions,
+)
+
+
+def _errors(tf, truth, centre):
+    p = tf[:3, :3] @ centre + tf[:3, 3]
+    q = truth[:3, :3] @ centre + truth[:3, 3]
+    cos = (np.trace(tf[:3, :3].T @ truth[:3, :3]) - 1.0) / 2.0
+    return float(np.linalg.norm(p - q)), float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+
+
+def _log(images):
+    # pathlength registration assumes log-converted frames (bone dark), as the simulator's
+    return {c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
+                       ).astype(np.uint16) for c, im in images.items()}
+
+
+def _picks(bone, tf, cameras, rows):
+    pts = bone.vertices[rows]
+    world = pts @ tf[:3, :3].T + tf[:3, 3]
+    pixels = {c: cam.project(world) for c, cam in cameras.items()}
+    return BonePicks(bone.name, 0, [f"p{i}" for i in rows], pts, pixels)
+
+
+def test_super_fibonacci_rotations_cover_the_sphere_evenly():
+    rot = super_fibonacci(2000)
+    q = rot.as_quat()
+    # every random rotation has a sample within 20 deg (uniform covering radius ~12 deg)
+    probe = super_fibonacci(7).as_quat() * [1, -1, 1, -1]
+    angle = 2 * np.degrees(np.arccos(np.clip(np.abs(probe @ q.T).max(axis=1), 0, 1)))
+    assert angle.max() < 20.0
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0)
+
+
+def test_pose_from_picks_recovers_the_pose_through_the_trapezoid(phantoms, cameras):
+    bone = phantoms.make_bone()
+    truth = compose(params_to_transform(np.array([3.0, -2.0, 4.0, 0.2, -0.1, 0.3]),
+                                        bone.centroid), np.eye(4))
+    picks = _picks(bone, truth, cameras, [0, 40, 90, 150, 200])
+    tf = pose_from_picks(picks, cameras, {}, source="picks.csv")
+    assert max(_errors(tf, truth, bone.centroid)) < 1e-6
+    # a trapezoid homography maps the raw pixels picked onto the corrected ones P sees
+    H = np.array([[1.01, 0.002, -1.5], [0.001, 0.99, 2.0], [1e-6, 2e-6, 1.0]])
+    raw = {}
+    for c, px in picks.pixels.items():
+        h = np.c_[px, np.ones(len(px))] @ np.linalg.inv(H).T
+        raw[c] = h[:, :2] / h[:, 2:3]
+    tilted = BonePicks(picks.bone, 0, picks.landmarks, picks.model_points, raw)
+    tf = pose_from_picks(tilted, cameras, {"cam1": H, "cam2": H}, source="picks.csv")
+    assert max(_errors(tf, truth, bone.centroid)) < 1e-6
+
+
+def test_fewer_than_three_picks_in_two_views_is_one_line_error(phantoms, cameras):
+    bone = phantoms.make_bone()
+    picks = _picks(bone, np.eye(4), cameras, [0, 40, 90])
+    picks.pixels["cam2"][2] = np.nan  # third landmark seen in one view only
+    with pytest.raises(InputError, match=r"picks.csv: bone lump frame 0: 2 landmarks seen in "
+                                         r"two views, a pose needs 3"):
+        pose_from_picks(picks, cameras, {}, source="picks.csv")
+
+
+def test_field_of_view_centre_is_where_the_central_rays_meet(cameras):
+    assert np.linalg.norm(field_of_view_centre(cameras)) < 1e-6
+
+
+@pytest.fixture(scope="module")
+def twin_scene(phantoms, cameras):
+    """Two identical bones stacked 60 mm apart (look-alike neighbours), group moved."""
+    a = phantoms.make_bone("upper", offset=(0.0, 0.0, 30.0))
+    b = phantoms.make_bone("lower", offset=(0.0, 0.0, -30.0))
+    bones = {"upper": a, "lower": b}
+    centre = 0.5 * (a.centroid + b.centroid)
+    move = params_to_transform(np.array([6.0, -4.0, 5.0, 0.25, -0.15, 0.35]), centre)
+    # the lower bone has moved a little relative to the upper one (a joint)
+    joint = params_to_transform(np.array([0.8, 0.0, -0.5, 0.0, 0.03, 0.0]), b.centroid)
+    truth = {"upper": move, "lower": compose(move, joint)}
+    images = _log(phantoms.render_images(cameras, bones, truth, seed=3))
+    return bones, truth, images
+
+
+def test_group_search_finds_look_alike_neighbours_without_swapping(twin_scene, cameras):
+    bones, truth, images = twin_scene
+    registrar = FrameRegistrar(cameras, bones,
+                               options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
+    group = group_from_bones(bones, [np.eye(4), np.eye(4)])
+    options = InitOptions(orientation_deg=40.0, rotation_samples=3000, candidates=6)
+    res = find_poses(registrar, images, group, options)
+    assert res.method == "search"
+    for name, bone in bones.items():
+        t, r = _errors(res.poses[name], truth[name], bone.centroid)
+        assert t < 0.3 and r < 0.5, (name, t, r)
+        # and not where its look-alike neighbour is
+        other = "lower" if name == "upper" else "upper"
+        found = res.poses[name][:3, :3] @ bone.centroid + res.poses[name][:3, 3]
+        there = truth[other][:3, :3] @ bones[other].centroid + truth[other][:3, 3]
+        assert np.linalg.norm(found - there) > 50.0
+    assert set(res.confidence) == set(bones)
+    assert all(0.0 <= c <= 1.0 for c in res.confidence.values())
+
+
+def test_known_poses_place_the_others_by_the_arrangement(twin_scene, cameras, phantoms):
+    bones, truth, images = twin_scene
+    registrar = FrameRegistrar(cameras, bones,
+                               options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
+    group = group_from_bones(bones, [np.eye(4), np.eye(4)])
+    given = {"upper": phantoms.perturb(truth["upper"], bones["upper"].centroid,
+                                       np.random.default_rng(1), mm=1.0, deg=1.0)}
+    res = find_poses(registrar, images, group, InitOptions(), given=given)
+    assert res.method == "given"
+    t, r = _errors(res.poses["lower"], truth["lower"], bones["lower"].centroid)
+    assert t < 0.3 and r < 0.5, (t, r)
+
+
+def test_init_options_reject_unknown_keys_and_bad_values():
+    with pytest.raises(InputError, match=r"\[init\]: unknown key\(s\) orientation"):
+        InitOptions.from_mapping({"orientation": 3})
+    with pytest.raises(InputError, match="orientation_deg"):
+        InitOptions.from_mapping({"orientation_deg": 200})
