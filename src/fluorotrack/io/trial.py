@@ -141,9 +141,8 @@ class Trial:
     truth : Path or None
         poses.csv of the true poses, if given.
     options : dict
-        ``{"registration": {...}, "tracking": {...}, "init": {...}}``: the raw tables,
-        validated by those
-        layers.
+        ``{"registration": {...}, "tracking": {...}}`` (and ``"init"`` when the trial has
+        that table): the raw tables, validated by those layers.
     simulation : dict
         The raw ``[simulation]`` table (settings of a simulated trial, for the record).
     """
@@ -516,8 +515,10 @@ def load_trial(path: str | os.PathLike[str]) -> Trial:
     bones = {bone: _bone(ctx, bone, bone_doc) for bone, bone_doc in bones_doc.items()}
 
     options = {}
-    for key in ("registration", "tracking", "init"):
+    for key in ("registration", "tracking"):
         options[key] = dict(_table(ctx, f"[{key}]", doc.get(key, {})))
+    if "init" in doc:
+        options["init"] = dict(_table(ctx, "[init]", doc["init"]))
     simulation = dict(_table(ctx, "[simulation]", doc.get("simulation", {})))
     return Trial(
         path=path,
