@@ -8,7 +8,7 @@ Figures (issue 14):
   :data:`SUCCESS_MM` / :data:`SUCCESS_DEG` of the truth (distance of the anatomical origins;
   angle of ``R_true^T R_est``):
 
-  - ``local``: the registration of ``fluorotrack register`` (``RECOMMENDED_SETTINGS``)
+  - ``local``: the registration of ``fluorotrack register`` (its default settings)
     from those starts;
   - ``search``: ``fluorotrack init``'s group search with the starts as its prior (the group
     pose fitted to them is the reference; orientations within ``--cone`` deg of it;

@@ -29,8 +29,8 @@ from fluorotrack.initialization.find import (
 )
 from fluorotrack.initialization.search import InitOptions
 from fluorotrack.io.picks import group_picks, read_picks_csv
+from fluorotrack.registration.options import recommended_settings
 from fluorotrack.registration.solve import (
-    RECOMMENDED_SETTINGS,
     FrameRegistrar,
     RegistrationOptions,
     registrar_from_trial,
@@ -44,10 +44,14 @@ def init_options(trial: Any, overrides: Mapping[str, Any] | None = None) -> Init
 
 
 def default_registrar(trial: Any) -> FrameRegistrar:
-    """Return the registrar ``register`` uses: the trial's table over ``RECOMMENDED_SETTINGS``."""
+    """Return the registrar ``register`` uses: the trial's table over its default settings.
+
+    The default is ``registration.options.recommended_settings(trial)`` (``drr`` when every
+    bone has a CT volume, else ``pathlength``).
+    """
     table = dict(trial.options.get("registration", {}) or {})
     if "similarity" not in table:
-        table = {**RECOMMENDED_SETTINGS, **table}
+        table = {**recommended_settings(trial), **table}
     options = RegistrationOptions.from_mapping(table, source=f"{trial.path}: [registration]")
     return registrar_from_trial(trial, options)
 
