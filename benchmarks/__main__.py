@@ -30,6 +30,8 @@ HERE = Path(__file__).resolve().parent
 DEFAULT_ARGS: dict[str, list[str]] = {
     "register": ["--frames", "2"],
     "track": ["--binning", "4", "--skip-fast"],
+    # capture range: one frame per trial at 336 x 276 px (a full run is hours on 2 cores)
+    "capture": ["--binning", "8", "--frames", "1"],
 }
 
 

@@ -25,7 +25,7 @@ Figures (issue 14):
 Trials: ``--trial PATH`` (repeat), default the simulated ``spine4-static`` and ``single-L1``
 at ``--binning`` (cached under ``cache_dir()/bench-capture``). Seconds are wall time on the
 machine of the run, next to the local solver's in the same run. ``--smoke``: single-L1 at
-binning 8, one frame, levels 2 and 20 (figures mean nothing).
+binning 8, one frame, level 20, a small search (figures mean nothing).
 
 Run: ``python benchmarks/bench_capture.py [--smoke]`` (table on stderr, JSON on stdout) or
 ``python -m benchmarks capture``.
@@ -46,6 +46,11 @@ LEVELS = (2.0, 5.0, 10.0, 15.0, 20.0)
 #: A bone-frame is a success within this distance and angle of the truth.
 SUCCESS_MM = 0.5
 SUCCESS_DEG = 0.5
+#: A bone-frame is captured within this distance and angle: the registration's own accuracy
+#: on the simulator's binning-4 images (started at the truth it ends 0.4-0.6 mm / 0.9-1.3 deg
+#: away), so that the rate measures the capture and not the accuracy.
+CAPTURE_MM = 1.0
+CAPTURE_DEG = 2.0
 
 
 def _trial(preset: str, binning: int, frames: int | None) -> Path:
@@ -86,13 +91,16 @@ def perturbed(truth: np.ndarray, centre: np.ndarray, level: float,
 def _scores(errors: list[tuple[float, float]]) -> dict:
     arr = np.array(errors, dtype=np.float64).reshape(-1, 2)
     ok = (arr[:, 0] <= SUCCESS_MM) & (arr[:, 1] <= SUCCESS_DEG)
+    caught = (arr[:, 0] <= CAPTURE_MM) & (arr[:, 1] <= CAPTURE_DEG)
     return {"rate": float(ok.mean()) if len(ok) else float("nan"), "n": int(len(ok)),
+            "captured": float(caught.mean()) if len(caught) else float("nan"),
             "median_mm": float(np.median(arr[:, 0])), "median_deg": float(np.median(arr[:, 1])),
             "errors": arr.round(4).tolist()}
 
 
 def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: float,
-               orientation_deg: float, seed: int, rotation_samples: int) -> dict:
+               orientation_deg: float, seed: int, rotation_samples: int,
+               overrides: dict | None = None) -> dict:
     from fluorotrack.initialization.find import find_poses, group_from_bones, group_pose_from
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
     from fluorotrack.io.trial import load_trial
@@ -105,7 +113,7 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
     centres = {n: registrar.bones[n].centroid for n in names}
     group = group_from_bones(registrar.bones, [np.eye(4)] * len(names))
     base = init_options(trial)
-    common = {**base.to_dict(), "rotation_samples": rotation_samples}
+    common = {**base.to_dict(), "rotation_samples": rotation_samples, **(overrides or {})}
     prior_opts = type(base)(**{**common, "orientation_deg": cone})
     blind_opts = type(base)(**{**common, "orientation_deg": orientation_deg})
     rng = np.random.default_rng(seed)
@@ -148,15 +156,19 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
 
 def _table(run: dict) -> str:
     lines = [f"capture range: {Path(run['trial']).name} ({', '.join(run['bones'])}), frames "
-             f"{run['frames']}, success = within {SUCCESS_MM} mm / {SUCCESS_DEG} deg",
-             f"{'start error':>12} {'local':>8} {'search':>8}"]
+             f"{run['frames']}; rate within {SUCCESS_MM} mm / {SUCCESS_DEG} deg (captured: "
+             f"within {CAPTURE_MM} mm / {CAPTURE_DEG} deg)",
+             f"{'start error':>12} {'local':>8} {'search':>8} {'local':>10} {'search':>10}"]
     for level in run["local"]:
-        lines.append(f"{level + ' mm/deg':>12} {run['local'][level]['rate']:8.0%} "
-                     f"{run['search'][level]['rate']:8.0%}")
-    lines.append(f"{'from truth':>12} {run['truth']['0']['rate']:8.0%}")
+        loc, sea = run["local"][level], run["search"][level]
+        lines.append(f"{level + ' mm/deg':>12} {loc['rate']:8.0%} {sea['rate']:8.0%} "
+                     f"{loc['captured']:10.0%} {sea['captured']:10.0%}")
+    truth = run["truth"]["0"]
+    lines.append(f"{'from truth':>12} {truth['rate']:8.0%} {'':8} {truth['captured']:10.0%}")
     blind = run["no-initial"]
     lines.append(f"no initial pose (orientations within {run['orientation_deg']:g} deg): "
-                 f"{blind['rate']:.0%} of {blind['n']} bone-frames, median "
+                 f"{blind['rate']:.0%} (captured {blind['captured']:.0%}) of {blind['n']} "
+                 "bone-frames, median "
                  f"{blind['median_mm']:.2f} mm / {blind['median_deg']:.2f} deg")
     sec = run["seconds_per_frame"]
     lines.append("seconds per frame (median): " + ", ".join(f"{m} {s:.1f}" for m, s in sec.items()))
@@ -164,7 +176,7 @@ def _table(run: dict) -> str:
 
 
 def plot(runs: list[dict], path: Path) -> Path:
-    """Success rate against start error, local vs search, one line pair per trial."""
+    """Plot the captured rate against the start error, local vs search, per trial."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -175,14 +187,14 @@ def plot(runs: list[dict], path: Path) -> Path:
         name = Path(run["trial"]).name
         levels = [float(k) for k in run["local"]]
         colour = f"C{i}"
-        ax.plot(levels, [100 * v["rate"] for v in run["local"].values()], "o--", color=colour,
-                label=f"{name}: local solver")
-        ax.plot(levels, [100 * v["rate"] for v in run["search"].values()], "s-", color=colour,
-                label=f"{name}: with the search")
+        ax.plot(levels, [100 * v["captured"] for v in run["local"].values()], "o--",
+                color=colour, label=f"{name}: local solver")
+        ax.plot(levels, [100 * v["captured"] for v in run["search"].values()], "s-",
+                color=colour, label=f"{name}: with the search")
     ax.axhline(95, color="0.6", lw=0.8)
     ax.axhline(80, color="0.6", lw=0.8)
     ax.set_xlabel("start error (mm and deg)")
-    ax.set_ylabel(f"bone-frames within {SUCCESS_MM} mm / {SUCCESS_DEG} deg (%)")
+    ax.set_ylabel(f"bone-frames within {CAPTURE_MM:g} mm / {CAPTURE_DEG:g} deg (%)")
     ax.set_ylim(-3, 103)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -214,9 +226,11 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     levels = LEVELS
     if args.smoke:
-        paths, levels, n = [_trial("single-L1", 8, 1)], (2.0, 20.0), 1
-        args.rotation_samples = 1000
+        paths, levels, n = [_trial("single-L1", 8, 1)], (20.0,), 1
+        args.rotation_samples = 400
+        overrides = {"candidates": 2, "fine_candidates": 1, "max_evaluations": 40}
     else:
+        overrides = {}
         paths = [Path(p) for p in args.trial] if args.trial else [
             _trial("spine4-static", args.binning, None), _trial("single-L1", args.binning, None)]
         n = args.frames
@@ -225,7 +239,7 @@ def main(argv: list[str] | None = None) -> dict:
     from fluorotrack.io.trial import load_trial
 
     plan = [(path, list(range(load_trial(path).n_frames if n is None else n)), levels,
-             args.cone, args.orientation_deg, args.seed, args.rotation_samples)
+             args.cone, args.orientation_deg, args.seed, args.rotation_samples, overrides)
             for path in paths]
     if args.jobs > 1 and len(plan) > 1:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -244,6 +258,8 @@ def main(argv: list[str] | None = None) -> dict:
         figures[key] = {
             **{f"local_{k}": v["rate"] for k, v in run["local"].items()},
             **{f"search_{k}": v["rate"] for k, v in run["search"].items()},
+            **{f"captured_local_{k}": v["captured"] for k, v in run["local"].items()},
+            **{f"captured_search_{k}": v["captured"] for k, v in run["search"].items()},
             "from_truth": run["truth"]["0"]["rate"],
             "no_initial": run["no-initial"]["rate"],
             "no_initial_median_mm": run["no-initial"]["median_mm"],

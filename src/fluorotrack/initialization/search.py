@@ -85,7 +85,7 @@ class InitOptions:
     fine_mm: float = 0.5
     peaks: int = 8
     positions: int = 3
-    candidates: int = 8
+    candidates: int = 12
     fine_candidates: int = 3
     max_evaluations: int = 300
     mask_mm: float = 8.0
