@@ -9,8 +9,9 @@ Layout of the output folder ``OUT``:
     One row per frame and tracked bone (:mod:`fluorotrack.io.poses`), extra columns
     ``score``, ``status``, ``predictor``. A bone whose status is ``failed`` has no row.
 ``frames.jsonl``
-    One JSON object per finished frame, in tracking order: scores, statuses and reasons,
-    predictors, registration diagnostics, and the landmarks chosen in that frame if any.
+    One :class:`~fluorotrack.io.frame_records.FrameRecord` per finished frame, in tracking
+    order: scores, statuses and reasons, predictors, registration diagnostics, and the
+    landmarks chosen in that frame if any.
 
 Each frame is written as its rows of ``poses.csv`` first, then its line of
 ``frames.jsonl``, each flushed and fsynced at once. The ``frames.jsonl`` line is the
@@ -37,6 +38,7 @@ import numpy as np
 
 from fluorotrack.errors import InputError
 from fluorotrack.io._files import atomic_path, atomic_write_json, atomic_write_text, dumps_json
+from fluorotrack.io.frame_records import dumps_record, read_frame_records
 from fluorotrack.io.poses import (
     PoseCsvAppender,
     PoseRow,
@@ -54,42 +56,6 @@ EXTRA_COLUMNS = ("score", "status", "predictor")
 POSES_NAME = "poses.csv"
 FRAMES_NAME = "frames.jsonl"
 SETTINGS_NAME = "track.json"
-
-
-def read_frame_records(path: Path) -> list[dict[str, Any]]:
-    """Read the whole lines of a ``frames.jsonl``; a cut-off last line is ignored.
-
-    Parameters
-    ----------
-    path : Path
-        The file (missing: no records).
-
-    Returns
-    -------
-    list of dict
-        One record per complete line.
-
-    Raises
-    ------
-    InputError
-        A complete line that is not a JSON object with a ``frame``.
-    """
-    if not path.exists():
-        return []
-    text = path.read_bytes().decode("utf-8", errors="replace")
-    lines = text.split("\n")[:-1]  # the part after the last newline is cut off
-    records = []
-    for no, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            raise InputError(f"{path}: line {no} is not JSON") from None
-        if not isinstance(rec, dict) or "frame" not in rec:
-            raise InputError(f"{path}: line {no} is not a frame record")
-        records.append(rec)
-    return records
 
 
 @dataclass
@@ -231,7 +197,7 @@ class TrackOutput:
             kept_rows += [r for r in by_frame.get(frame, []) if r.bone in solved]
         with atomic_path(self.poses_path) as tmp:
             write_poses_csv(tmp, kept_rows, EXTRA_COLUMNS)
-        atomic_write_text(self.frames_path, "".join(dumps_json(rec) + "\n" for rec in kept))
+        atomic_write_text(self.frames_path, "".join(dumps_record(rec) for rec in kept))
         return ResumeState(kept, kept_rows)
 
     def append(self, rows: Sequence[PoseRow], record: dict[str, Any]) -> None:
@@ -245,7 +211,7 @@ class TrackOutput:
             The frame's record (JSON-serialisable, with ``frame`` and ``status``).
         """
         self._poses.append(rows)
-        self._frames.write(dumps_json(record) + "\n")
+        self._frames.write(dumps_record(record))
         self._frames.flush()
         os.fsync(self._frames.fileno())
 

@@ -1,0 +1,176 @@
+"""``frames.jsonl``: one :class:`FrameRecord` per line, written by ``register`` and ``track``.
+
+Format ``fluorotrack-frame/2`` (the ``format`` key of every line)::
+
+    {"format": "fluorotrack-frame/2", "frame": 0,
+     "status": {"L1": "ok", ...},            # per bone
+     "scores": {"L1": 0.43, ...},            # S_i per bone (null when not finite)
+     "registration": {"objective": ..., "initial_objective": ..., "camera_scores": {...},
+                      "penetration": {...}, "iterations": ..., "evaluations": ...,
+                      "seconds": ..., "converged": ..., "message": ..., "stages": [...]},
+     "poses": {"L1": [[...4x4...]], ...},     # register only (track's poses are poses.csv)
+     ...}                                    # track's own keys: predictor, prediction,
+                                             # reason, support, edge_pixels, landmarks,
+                                             # first, seconds_total
+
+Files of version 1 are still read (:meth:`FrameRecord.from_json`): ``register``'s lines held
+the registration figures at the top level with one status string for the frame; ``track``'s
+lines were version 2 without the ``format`` key.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fluorotrack.errors import InputError
+
+#: Format tag of every ``frames.jsonl`` line written now.
+FRAME_FORMAT = "fluorotrack-frame/2"
+
+_CORE = ("format", "frame", "status", "scores", "registration", "poses")
+
+
+@dataclass
+class FrameRecord:
+    """One line of ``frames.jsonl``: what registering or tracking one frame gave.
+
+    Attributes
+    ----------
+    frame : int
+    status : dict of str to str
+        Status per bone (``ok``, ``unconverged``, ``low-score``, ``failed``).
+    scores : dict of str to float or None
+        Score S_i per bone.
+    registration : dict
+        The registration's diagnostics (:meth:`FrameResult.to_json` without ``frame``,
+        ``status``, ``scores`` and ``poses``).
+    poses : dict of str to (4, 4) list, optional
+        Registered poses (``register`` writes them; ``track`` keeps them in poses.csv only).
+    extra : dict
+        Further top-level keys (tracking's predictor, reasons, landmarks, seconds, ...).
+    """
+
+    frame: int
+    status: dict[str, str]
+    scores: dict[str, float | None]
+    registration: dict[str, Any] = field(default_factory=dict)
+    poses: dict[str, Any] | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_result(cls, result: Any, **extra: Any) -> FrameRecord:
+        """Return the record of a registration's ``FrameResult`` (``register``'s lines)."""
+        doc = result.to_json()
+        return cls(
+            frame=int(doc["frame"]),
+            status={bone: str(doc["status"]) for bone in doc["scores"]},
+            scores=dict(doc["scores"]),
+            registration={k: v for k, v in doc.items() if k not in _CORE},
+            poses=doc.get("poses"),
+            extra=dict(extra),
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        """Return the line's JSON object (keys in a fixed order, ``format`` first)."""
+        doc: dict[str, Any] = {"format": FRAME_FORMAT, "frame": int(self.frame),
+                               "status": dict(self.status), "scores": dict(self.scores)}
+        doc.update(self.extra)
+        doc["registration"] = dict(self.registration)
+        if self.poses is not None:
+            doc["poses"] = self.poses
+        return doc
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any], *, source: str = "frames.jsonl") -> FrameRecord:
+        """Read a line of any version (see the module's text).
+
+        Raises
+        ------
+        InputError
+            An object without ``frame`` or of an unknown ``format``.
+        """
+        if not isinstance(doc, dict) or "frame" not in doc:
+            raise InputError(f"{source}: not a frame record")
+        fmt = doc.get("format")
+        if fmt is not None and fmt != FRAME_FORMAT:
+            raise InputError(f"{source}: unknown frame record format {fmt!r} "
+                             f"(this version reads {FRAME_FORMAT})")
+        status = doc.get("status")
+        if isinstance(status, str):  # version 1 of `register`: flat, one status per frame
+            bones = list(doc.get("poses") or doc.get("scores") or {})
+            return cls(
+                frame=int(doc["frame"]),
+                status={b: status for b in bones},
+                scores=dict(doc.get("scores") or {}),
+                registration={k: v for k, v in doc.items() if k not in _CORE},
+                poses=doc.get("poses"),
+            )
+        return cls(
+            frame=int(doc["frame"]),
+            status={str(b): str(s) for b, s in (status or {}).items()},
+            scores=dict(doc.get("scores") or {}),
+            registration=dict(doc.get("registration") or {}),
+            poses=doc.get("poses"),
+            extra={k: v for k, v in doc.items() if k not in _CORE},
+        )
+
+    @property
+    def seconds(self) -> float | None:
+        """Wall seconds of the frame: tracking's ``seconds_total``, else the registration's."""
+        value = self.extra.get("seconds_total", self.registration.get("seconds"))
+        return float(value) if isinstance(value, int | float) else None
+
+
+def dumps_record(record: FrameRecord | dict[str, Any]) -> str:
+    """Return the ``frames.jsonl`` line (with its newline) of a record or a record's dict.
+
+    Valid JSON: NaN and infinities are written as ``null``
+    (:func:`~fluorotrack.io._files.dumps_json`).
+    """
+    from fluorotrack.io._files import dumps_json
+
+    if not isinstance(record, FrameRecord):
+        record = FrameRecord.from_json(record)
+    return dumps_json(record.to_json()) + "\n"
+
+
+def read_frame_records(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """Read the whole lines of a ``frames.jsonl`` of any version; a cut-off last line is ignored.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (missing: no records).
+
+    Returns
+    -------
+    list of dict
+        One record per complete line, as :meth:`FrameRecord.to_json` of the current version
+        (version-1 lines are converted).
+
+    Raises
+    ------
+    InputError
+        A complete line that is not a JSON object with a ``frame``.
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    text = path.read_bytes().decode("utf-8", errors="replace")
+    lines = text.split("\n")[:-1]  # the part after the last newline is cut off
+    records = []
+    for no, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            raise InputError(f"{path}: line {no} is not JSON") from None
+        if not isinstance(rec, dict) or "frame" not in rec:
+            raise InputError(f"{path}: line {no} is not a frame record")
+        records.append(FrameRecord.from_json(rec, source=f"{path}: line {no}").to_json())
+    return records
