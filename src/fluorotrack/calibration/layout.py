@@ -180,12 +180,9 @@ def _rigid(value: object, where: str) -> np.ndarray:
         raise InputError(f"{where}: tf_world_object must be a 4x4 matrix of numbers") from None
     if tf.shape != (4, 4) or not np.all(np.isfinite(tf)):
         raise InputError(f"{where}: tf_world_object must be a finite 4x4 matrix")
-    rot = tf[:3, :3]
-    if (
-        not np.allclose(tf[3], [0, 0, 0, 1], atol=1e-9)
-        or not np.allclose(rot.T @ rot, np.eye(3), atol=1e-6)
-        or np.linalg.det(rot) < 0
-    ):
+    from fluorotrack.geometry.transforms import rigidity_problem
+
+    if rigidity_problem(tf) is not None:
         raise InputError(f"{where}: tf_world_object is not a rigid transform (rotation + mm)")
     return tf
 

@@ -243,3 +243,51 @@ def transform_to_params(tf: np.ndarray, centre: np.ndarray) -> np.ndarray:
     rv = rotvec_from_rotation(tf[..., :3, :3])
     trans = tf[..., :3, 3] - c + tf[..., :3, :3] @ c
     return np.concatenate([trans, rv], axis=-1)
+
+
+def rotation_problem(rot: np.ndarray, *,
+                     tolerance: float | None = None) -> str | None:
+    """Return why a 3x3 matrix is not a proper rotation, or None when it is one.
+
+    Parameters
+    ----------
+    rot : (3, 3) array
+    tolerance : float, optional
+        Largest ``max |R^T R - I|`` (default
+        :data:`~fluorotrack.geometry.tolerances.ROTATION_TOLERANCE`).
+
+    Returns
+    -------
+    str or None
+        ``"not orthonormal"`` or ``"a reflection"`` (``det R <= 0``), else None.
+    """
+    from fluorotrack.geometry.tolerances import ROTATION_TOLERANCE
+
+    tol = ROTATION_TOLERANCE if tolerance is None else tolerance
+    rot = np.asarray(rot, dtype=np.float64)
+    if np.max(np.abs(rot.T @ rot - np.eye(3))) > tol:
+        return "not orthonormal"
+    if np.linalg.det(rot) <= 0:
+        return "a reflection"
+    return None
+
+
+def rigidity_problem(tf: np.ndarray) -> str | None:
+    """Return why a 4x4 matrix is not a rigid transform, or None: the one check of the package.
+
+    The last row must be ``[0, 0, 0, 1]`` within
+    :data:`~fluorotrack.geometry.tolerances.LAST_ROW_TOLERANCE` and the rotation block pass
+    :func:`rotation_problem`.
+
+    Returns
+    -------
+    str or None
+        ``"last row is not [0, 0, 0, 1]"``, the rotation's problem, or None.
+    """
+    from fluorotrack.geometry.tolerances import LAST_ROW_TOLERANCE
+
+    tf = np.asarray(tf, dtype=np.float64)
+    if np.max(np.abs(tf[3] - [0.0, 0.0, 0.0, 1.0])) > LAST_ROW_TOLERANCE:
+        return "last row is not [0, 0, 0, 1]"
+    return rotation_problem(tf[:3, :3])
+

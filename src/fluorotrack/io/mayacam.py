@@ -55,8 +55,6 @@ from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import Camera, decompose_projection, projection_from_krt
 from fluorotrack.io._files import atomic_write_text
 
-#: Tolerance on ``R^T R - I`` for rotations read from files.
-ROTATION_TOLERANCE = 1e-6
 #: Relative tolerance under which ``fx`` and ``fy`` count as equal (MayaCam 1.0).
 FOCAL_TOLERANCE = 1e-9
 _FLIP_YZ = np.diag([1.0, -1.0, -1.0])
@@ -92,7 +90,9 @@ def _numbers(text: str, count: int, path: Path, what: str) -> np.ndarray:
 
 
 def _check_rotation(R: np.ndarray, path: Path) -> np.ndarray:
-    if np.max(np.abs(R.T @ R - np.eye(3))) > ROTATION_TOLERANCE or np.linalg.det(R) <= 0:
+    from fluorotrack.geometry.transforms import rotation_problem
+
+    if rotation_problem(R) is not None:
         raise InputError(f"{path}: rotation: not a rotation matrix (R^T R != I or det R < 0)")
     return R
 

@@ -13,8 +13,9 @@ stored beside it in ``<mesh without suffix>.frame.json``::
       ...                             # any further keys (provenance), kept as they are
     }
 
-:func:`load_bone_model` reads the mesh and its frame file; without a frame file it computes
-the inertia frame (:func:`fluorotrack.models.anatomy.inertia_frame`).
+:func:`load_bone_model` reads the mesh and its frame file; without a frame file the model
+computes its inertia frame (:meth:`fluorotrack.models.bone.BoneModel.from_mesh`): this module
+reads and writes files only.
 """
 
 from __future__ import annotations
@@ -34,8 +35,6 @@ from fluorotrack.models.bone import BoneModel
 FRAME_FORMAT = "fluorotrack-frame/1"
 #: Mesh suffixes read and written.
 MESH_SUFFIXES = (".stl", ".ply", ".obj")
-#: Largest deviation of ``R^T R`` from the identity accepted for a rigid transform.
-RIGID_TOLERANCE = 1e-6
 
 
 def _mesh_suffix(path: Path) -> str:
@@ -166,12 +165,9 @@ def frame_file_for(mesh_path: str | os.PathLike[str]) -> Path:
 def _check_rigid(tf: np.ndarray, where: str) -> np.ndarray:
     if tf.shape != (4, 4) or not np.all(np.isfinite(tf)):
         raise InputError(f"{where}: must be a finite 4x4 matrix")
-    rot = tf[:3, :3]
-    if (
-        np.max(np.abs(rot.T @ rot - np.eye(3))) > RIGID_TOLERANCE
-        or np.linalg.det(rot) <= 0
-        or np.max(np.abs(tf[3] - [0, 0, 0, 1])) > 1e-12
-    ):
+    from fluorotrack.geometry.transforms import rigidity_problem
+
+    if rigidity_problem(tf) is not None:
         raise InputError(f"{where}: not a rigid transform (rotation + translation)")
     return tf
 
@@ -324,13 +320,11 @@ def load_bone_model(mesh_path: str | os.PathLike[str], name: str) -> BoneModel:
         landmarks = doc["landmarks"]
         source: Path | None = frame_path
     else:
-        from fluorotrack.models.anatomy import inertia_frame
-
-        tf_model_anat = inertia_frame(vertices, faces)
+        tf_model_anat = None  # the model computes its inertia frame
         method = "inertia"
         landmarks = None
         source = None
-    bone = BoneModel(name=name, vertices=vertices, faces=faces, tf_model_anat=tf_model_anat)
+    bone = BoneModel.from_mesh(name, vertices, faces, tf_model_anat)
     bone.extra["frame_file"] = source
     bone.extra["frame_method"] = method
     bone.extra["anatomical_landmarks"] = landmarks

@@ -28,6 +28,7 @@ from types import TracebackType
 import numpy as np
 
 from fluorotrack.errors import InputError
+from fluorotrack.geometry.transforms import rotation_problem
 from fluorotrack.io._files import atomic_writer
 
 #: Version of the poses.csv contract documented in ``docs/conventions.md``.
@@ -36,8 +37,6 @@ POSES_FORMAT = "fluorotrack-poses/1"
 #: The fixed leading columns of every poses.csv.
 POSES_HEADER: list[str] = ["frame", "bone"] + [f"m{r}{c}" for r in range(3) for c in range(4)]
 
-#: Largest deviation of ``R^T R`` from the identity accepted for a stored rotation.
-RIGID_TOLERANCE = 1e-6
 
 
 @dataclass
@@ -216,7 +215,7 @@ def _parse_row(path: Path, line_no: int, cells: list[str], extra_columns: list[s
     tf = np.eye(4)
     tf[:3, :] = values.reshape(3, 4)
     rot = tf[:3, :3]
-    if np.max(np.abs(rot.T @ rot - np.eye(3))) > RIGID_TOLERANCE or np.linalg.det(rot) <= 0:
+    if rotation_problem(rot) is not None:
         raise InputError(
             f"{path}: line {line_no}: the rotation of {bone}@{frame} is not a proper rotation"
         )

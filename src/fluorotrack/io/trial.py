@@ -50,9 +50,6 @@ BONE_KEYS = ("mesh", "volume", "initial_pose", "landmarks", "markers")
 VOLUME_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".nhdr", ".mha", ".mhd")
 #: Allowed keys of a ``dlt`` inline table.
 DLT_KEYS = ("file", "column")
-#: Largest deviation of ``R^T R`` from the identity accepted in ``initial_pose`` (the rotation
-#: is then replaced by its nearest rotation matrix).
-POSE_TOLERANCE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -223,12 +220,15 @@ def _matrix(ctx: _Context, where: str, value: Any, shape: tuple[int, int]) -> np
 
 
 def _rigid(ctx: _Context, where: str, value: Any) -> np.ndarray:
+    from fluorotrack.geometry.transforms import rigidity_problem
+
     tf = _matrix(ctx, where, value, (4, 4))
-    if np.max(np.abs(tf[3] - [0.0, 0.0, 0.0, 1.0])) > 1e-9:
+    problem = rigidity_problem(tf)
+    if problem is not None and problem.startswith("last row"):
         raise ctx.error(where, "last row must be [0, 0, 0, 1]")
-    rot = tf[:3, :3]
-    if np.max(np.abs(rot.T @ rot - np.eye(3))) > POSE_TOLERANCE or np.linalg.det(rot) <= 0:
+    if problem is not None:
         raise ctx.error(where, "not a rigid transform (its 3x3 part is not a rotation)")
+    rot = tf[:3, :3]
     u, _, vt = np.linalg.svd(rot)
     tf[:3, :3] = u @ vt
     return tf

@@ -90,6 +90,21 @@ class BoneModel:
             raise ValueError(f"bone {self.name}: tf_model_anat must be (4, 4)")
         self.edges, self.edge_faces = edge_face_adjacency(self.faces)
 
+    @classmethod
+    def from_mesh(cls, name: str, vertices: np.ndarray, faces: np.ndarray,
+                  tf_model_anat: np.ndarray | None = None) -> BoneModel:
+        """Return the model of a mesh; without ``tf_model_anat``, its inertia frame.
+
+        The frame is :func:`fluorotrack.models.anatomy.inertia_frame` of the mesh (principal
+        axes, origin at the centroid) when none is given: the one place a model's frame is
+        computed when a file does not state it.
+        """
+        if tf_model_anat is None:
+            from fluorotrack.models.anatomy import inertia_frame
+
+            tf_model_anat = inertia_frame(vertices, faces)
+        return cls(name=name, vertices=vertices, faces=faces, tf_model_anat=tf_model_anat)
+
     @property
     def centroid(self) -> np.ndarray:
         """The origin of the anatomical frame (the mesh centroid), model mm."""
