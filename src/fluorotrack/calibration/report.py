@@ -16,13 +16,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import tomllib
 from datetime import UTC, datetime
 from pathlib import Path
 
 import cv2
 import numpy as np
-import tomli_w
 
 from fluorotrack.calibration.solve import CalibrationResult, load_image
 from fluorotrack.geometry.camera import decompose_projection, project_points
@@ -41,29 +39,18 @@ _SHIFT = 4  # sub-pixel drawing: coordinates in 1/16 px
 
 def cameras_toml(result: CalibrationResult) -> str:
     """Return the ``[cameras.*]`` TOML block of a calibration (with a comment header)."""
-    blocks = []
-    for name, cam in result.cameras.items():
-        lines = [f"[cameras.{tomli_w.dumps({name: 0}).split(' = ')[0]}]",
-                 f"projection = {_toml_matrix(cam.projection)}"]
-        if cam.trapezoid is not None:
-            lines.append(f"trapezoid = {_toml_matrix(cam.trapezoid)}")
-        blocks.append("\n".join(lines) + "\n")
+    from fluorotrack.io.cameras import CameraEntry, dumps_cameras_toml
+
+    entries = [CameraEntry(name, cam.projection, trapezoid=cam.trapezoid)
+               for name, cam in result.cameras.items()]
     header = (
-        f"# fluorotrack calibrate {result.layout.root}\n"
-        f"# {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}\n"
-        "# Paste into trial.toml and add images = \"<frames of this camera>\" per camera.\n"
-        "# projection: world mm -> pixels of the images registration uses (corrected by\n"
-        "# trapezoid, raw -> corrected pixels, where that key is present).\n"
+        f"fluorotrack calibrate {result.layout.root}\n"
+        f"{datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}\n"
+        "Paste into trial.toml and add images = \"<frames of this camera>\" per camera.\n"
+        "projection: world mm -> pixels of the images registration uses (corrected by\n"
+        "trapezoid, raw -> corrected pixels, where that key is present).\n"
     )
-    text = header + "\n".join(blocks)
-    tomllib.loads(text)  # the block must stay valid TOML
-    return text
-
-
-def _toml_matrix(matrix: np.ndarray) -> str:
-    """One matrix as a TOML array of row arrays, one row a line (full float precision)."""
-    rows = ",\n".join("    [" + ", ".join(repr(float(x)) for x in row) + "]" for row in matrix)
-    return "[\n" + rows + ",\n]"
+    return dumps_cameras_toml(entries, header=header)
 
 
 def _fmt(value: float | None, digits: int = 3) -> str:

@@ -304,28 +304,13 @@ def _read_cameras_toml(path: Path, trapezoids: dict[str, np.ndarray]) -> dict[st
             if settings.trapezoid is not None:
                 trapezoids[n] = settings.trapezoid
         return {n: (np.array(c.P), c.width, c.height) for n, c in trial.cameras.items()}
-    cams = doc.get("cameras")
-    if not isinstance(cams, dict) or not cams:
-        raise InputError(f"{path}: [cameras]: no [cameras.NAME] tables")
+    from fluorotrack.io.cameras import cameras_from_doc
+
     out: dict[str, Cam] = {}
-    for name, table in cams.items():
-        if not isinstance(table, dict) or "projection" not in table:
-            raise InputError(f"{path}: [cameras.{name}] projection: missing")
-        P = np.array(table["projection"], dtype=float)
-        if P.shape != (3, 4) or not np.all(np.isfinite(P)):
-            raise InputError(f"{path}: [cameras.{name}] projection: must be a finite 3x4 array")
-        size = []
-        for key in ("width", "height"):
-            value = table.get(key)
-            if value is not None and (not isinstance(value, int) or value <= 0):
-                raise InputError(f"{path}: [cameras.{name}] {key}: must be a positive integer")
-            size.append(value)
-        out[name] = (P, size[0], size[1])
-        if "trapezoid" in table:
-            H = np.array(table["trapezoid"], dtype=float)
-            if H.shape != (3, 3) or not np.all(np.isfinite(H)):
-                raise InputError(f"{path}: [cameras.{name}] trapezoid: must be a finite 3x3 array")
-            trapezoids[name] = H
+    for name, cam in cameras_from_doc(doc, path).items():
+        out[name] = (cam.projection, cam.width, cam.height)
+        if cam.trapezoid is not None:
+            trapezoids[name] = cam.trapezoid
     return out
 
 
@@ -374,7 +359,6 @@ def _write_cameras(
 ) -> list[Path]:
     from fluorotrack.geometry.camera import Camera
     from fluorotrack.io.mayacam import write_mayacam
-    from fluorotrack.io.trial import dumps_toml
     from fluorotrack.io.xmalab import write_dlt_csv
 
     # --camera selects cameras of a TOML; for DLT and MayaCam inputs it names them
@@ -382,18 +366,12 @@ def _write_cameras(
     if src_fmt == "cameras-toml":
         selected = _select(cams, args.camera, "camera", args.inputs[0])
     if fmt == "cameras-toml":
-        doc = {"cameras": {}}
-        for name, (P, w, h) in selected.items():
-            table: dict[str, Any] = {"projection": P.tolist()}
-            if w is not None:
-                table["width"] = int(w)
-            if h is not None:
-                table["height"] = int(h)
-            if name in trapezoids:
-                table["trapezoid"] = trapezoids[name].tolist()
-            doc["cameras"][name] = table
+        from fluorotrack.io.cameras import CameraEntry, dumps_cameras_toml
+
+        entries = [CameraEntry(name, P, w, h, trapezoids.get(name))
+                   for name, (P, w, h) in selected.items()]
         args.output.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(args.output, dumps_toml(doc))
+        atomic_write_text(args.output, dumps_cameras_toml(entries))
         return [args.output]
     if fmt == "xmalab-dlt":
         missing = [n for n, (_, _, h) in selected.items() if h is None]

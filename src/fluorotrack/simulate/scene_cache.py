@@ -11,7 +11,6 @@ import csv
 import functools
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 import fluorotrack
 from fluorotrack.data import CT_FILES, VERTEBRAE, cache_dir, fetch_ct
 from fluorotrack.imaging.drr import RayGeometry, render_drr
+from fluorotrack.io._files import atomic_path
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.models.volume import Volume, read_volume
 from fluorotrack.simulate.presets import SPINE4, get_preset
@@ -101,9 +101,8 @@ def cached_scene(ct_path: Path, mask_path: Path, key: str, **kwargs: object) -> 
         arrays[f"affine_{n}"] = b.affine
     meta = {"bones": list(scene.bones), "settings": scene.settings,
             "fill_hu": {n: b.fill_hu for n, b in scene.bones.items()}}
-    tmp = folder / f".{key}.{os.getpid()}.tmp.npz"
-    np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **arrays)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **arrays)
     _prune(folder)
     return scene
 
@@ -112,12 +111,14 @@ def attach_cached_sdf(bone: BoneModel, mesh_path: Path) -> None:
     """Give ``bone`` its signed distance field from the cache (computed and stored if absent).
 
     The field is the registration layer's :func:`fluorotrack.models.sdf.bone_sdf`, stored in
-    ``<cache>/simulate/sdf/`` keyed by the mesh file's and sdf module's content.
+    ``<cache>/simulate/sdf/`` keyed by the mesh file's content and the sources of the sdf
+    module and what it imports (its numba kernels ``_sdf_kernels.py`` included).
     """
+    from fluorotrack.io._files import source_hash
     from fluorotrack.models import sdf as sdf_module
 
     digest = hashlib.sha256(Path(mesh_path).read_bytes())
-    digest.update(Path(sdf_module.__file__).read_bytes())
+    digest.update(source_hash(sdf_module).encode())
     path = cache_dir() / "simulate" / "sdf" / f"{digest.hexdigest()[:20]}.npz"
     if path.is_file():
         with np.load(path) as data:
@@ -127,10 +128,9 @@ def attach_cached_sdf(bone: BoneModel, mesh_path: Path) -> None:
         return
     field_ = sdf_module.bone_sdf(bone)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, values=field_.values, origin=field_.origin,
-                        spacing=field_.spacing, margin=field_.margin)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, values=field_.values, origin=field_.origin,
+                            spacing=field_.spacing, margin=field_.margin)
     _prune(path.parent)
 
 
@@ -209,10 +209,9 @@ def background_line_integrals(
         img = render_drr(scene.background_mu, scene.background_affine, r,
                          tf_world_volume=scene.tf_world_ct)
         seconds[name] = time.perf_counter() - t0
-        tmp = folder / f".{name}-{key}.{os.getpid()}.tmp.npz"
         img32 = img.astype(np.float32)
-        np.savez_compressed(tmp, line_integrals=img32)
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            np.savez_compressed(tmp, line_integrals=img32)
         _prune(folder, keep=4 * CACHE_KEEP)
         out[name] = img32.astype(np.float64)  # as a later cached run reads it
     return out, seconds, all_cached

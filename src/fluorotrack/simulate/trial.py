@@ -30,11 +30,11 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
-import tomli_w
 
 from fluorotrack.data import VERTEBRAE
 from fluorotrack.errors import InputError
 from fluorotrack.imaging.drr import MU_STEEL_60KEV, RayGeometry, render_spheres
+from fluorotrack.io.cameras import CameraEntry, dumps_cameras_toml
 from fluorotrack.io.meshes import frame_file_for, load_bone_model
 from fluorotrack.io.poses import PoseRow, write_poses_csv
 from fluorotrack.io.trial import write_trial
@@ -178,11 +178,6 @@ def _penetration_function(bones: list[BoneModel], tf_rest: np.ndarray) -> Callab
         return worst
 
     return depth
-
-
-def _cameras_toml(cameras: dict) -> dict:
-    return {"cameras": {n: {"projection": _matrix(c.P), "width": int(c.width),
-                            "height": int(c.height)} for n, c in cameras.items()}}
 
 
 class ImageChain(Protocol):
@@ -338,7 +333,9 @@ def simulate(
     }
     truth_dir = out / "truth"
     truth_dir.mkdir(parents=True, exist_ok=True)
-    (truth_dir / "cameras.toml").write_bytes(tomli_w.dumps(_cameras_toml(cameras)).encode())
+    (truth_dir / "cameras.toml").write_text(dumps_cameras_toml(
+        [CameraEntry(n, c.P, int(c.width), int(c.height)) for n, c in cameras.items()]),
+        encoding="utf-8")
 
     if not calibration_only:
         summary.update(_simulate_frames(out, options, preset, scene, rays, cameras, chain,
