@@ -7,17 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from fluorotrack.demo import (
-    QUICK,
-    DemoSettings,
-    Step,
-    StepStore,
-    StepUnavailable,
-    run_command,
-    run_steps,
-    step_key,
-)
-from fluorotrack.errors import FluorotrackError, InputError
+from fluorotrack.errors import InputError
+from fluorotrack.pipeline.demo import QUICK, DemoSettings
+from fluorotrack.pipeline.steps import Step, StepStore, StepUnavailable, run_steps, step_key
 
 
 class Counter:
@@ -131,13 +123,6 @@ def test_corrupt_store_starts_afresh(tmp_path: Path) -> None:
     assert StepStore(path).records == {}
 
 
-def test_run_command_unknown_and_failing_commands(tmp_path: Path) -> None:
-    with pytest.raises(StepUnavailable, match="not available in this version"):
-        run_command(["no-such-command"])
-    with pytest.raises(FluorotrackError, match="exited with status 2"):
-        run_command(["evaluate", str(tmp_path / "missing"), str(tmp_path)])
-
-
 def test_settings_are_checked() -> None:
     with pytest.raises(InputError, match="binning"):
         DemoSettings(binning=3)
@@ -177,8 +162,8 @@ def _tiny_trial(root: Path) -> Path:
 def test_calibrated_trial_replaces_only_the_cameras(tmp_path: Path) -> None:
     import numpy as np
 
-    from fluorotrack.demo import _camera_check, write_calibrated_trial
     from fluorotrack.io.trial import load_trial
+    from fluorotrack.pipeline.demo_steps import _camera_check, write_calibrated_trial
 
     toml = _tiny_trial(tmp_path / "trial")
     true = load_trial(toml)
@@ -212,7 +197,7 @@ def quick_demo(tmp_path_factory, demo_meshes_dir: Path):
     """The demo at its smoke setting (--quick), meshes seeded from the session cache."""
     import shutil
 
-    from fluorotrack.demo import run_demo
+    from fluorotrack.pipeline.demo import run_demo
 
     out = tmp_path_factory.mktemp("demo")
     shutil.copytree(demo_meshes_dir, out / "meshes")
@@ -224,7 +209,7 @@ def quick_demo(tmp_path_factory, demo_meshes_dir: Path):
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_quick_demo_end_to_end(quick_demo) -> None:
-    from fluorotrack.demo import command_available
+    from fluorotrack.pipeline.demo_steps import command_available
 
     run, lines = quick_demo
     status = {n: o.status for n, o in run.outcomes.items()}
@@ -259,7 +244,7 @@ def test_quick_demo_end_to_end(quick_demo) -> None:
 
 @pytest.mark.slow
 def test_quick_demo_rerun_reuses_everything(quick_demo) -> None:
-    from fluorotrack.demo import run_demo
+    from fluorotrack.pipeline.demo import run_demo
 
     run, _ = quick_demo
     lines: list[str] = []

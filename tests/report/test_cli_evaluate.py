@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fluorotrack.cli import main
-from fluorotrack.cli.evaluate import load_result
+from fluorotrack.pipeline.evaluate import load_result
 
 
 def test_load_result_reads_failed_status(synthetic_trial):

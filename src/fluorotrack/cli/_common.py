@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-import numpy as np
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -21,29 +19,15 @@ from rich.progress import (
 )
 
 from fluorotrack.io._files import dumps_json
+from fluorotrack.pipeline.progress import Reporter
 
 #: Human-readable output: always stderr, so that ``--json`` keeps stdout clean.
 console = Console(stderr=True, highlight=False)
 
 
-def _default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if hasattr(obj, "__fspath__"):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Return ``obj`` with numpy arrays and scalars turned into plain Python values."""
-    return json.loads(json.dumps(obj, default=_default))
-
-
 def emit_json(obj: Any) -> None:
     """Print ``obj`` as one valid JSON object on stdout (NaN and infinities as ``null``)."""
-    sys.stdout.write(dumps_json(to_jsonable(obj)) + "\n")
+    sys.stdout.write(dumps_json(obj) + "\n")
     sys.stdout.flush()
 
 
@@ -79,3 +63,15 @@ def progress(description: str, total: int | None, *, unit: str = "frames") -> It
             bar.update(task, rate=rate, **fields)
 
         yield advance
+
+
+class ConsoleReporter(Reporter):
+    """A :class:`~fluorotrack.pipeline.progress.Reporter` printing on stderr (:func:`info`)."""
+
+    def message(self, text: str) -> None:
+        """Print ``text`` with :func:`info`."""
+        info(text)
+
+    def progress(self, description: str, total: int | None, *, unit: str = "frames"):
+        """Return the rich progress bar of :func:`progress`."""
+        return progress(description, total, unit=unit)

@@ -48,10 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Calibrate, write the outputs, print the figures."""
-    from fluorotrack.calibration.layout import read_calibration
-    from fluorotrack.calibration.report import write_outputs
-    from fluorotrack.calibration.solve import CalibrationOptions, calibrate
-    from fluorotrack.cli._common import emit_json, info
+    from fluorotrack.calibration.solve import CalibrationOptions
+    from fluorotrack.cli._common import ConsoleReporter, emit_json, info
+    from fluorotrack.pipeline.calibrate import calibrate_folder
 
     if args.holdout_folds < 0 or args.holdout_folds == 1:
         raise InputError(f"--holdout-folds: expected 0 or at least 2, got {args.holdout_folds}")
@@ -60,9 +59,6 @@ def run(args: argparse.Namespace) -> int:
     names = [n for n, _ in args.objects]
     if len(set(names)) != len(names):
         raise InputError("--object: the same object given twice")
-    layout = read_calibration(
-        args.folder, objects=dict(args.objects), cameras=args.cams or None, units=args.units
-    )
     options = CalibrationOptions(
         bead_radius_px=tuple(args.bead_radius_px) if args.bead_radius_px else None,
         trapezoid=not args.no_trapezoid,
@@ -73,11 +69,10 @@ def run(args: argparse.Namespace) -> int:
         if args.min_tilt < 0:
             raise InputError(f"--min-tilt: expected a tilt >= 0 degrees, got {args.min_tilt}")
         options = dataclasses.replace(options, min_tilt_deg=args.min_tilt)
-    info(f"calibrating {', '.join(layout.cameras)} from {len(layout.placements)} placements "
-         f"of {layout.path}")
-    result = calibrate(layout, options, progress=info)
-    paths = write_outputs(result, args.output, overlays=not args.no_overlays)
-    summary = result.summary()
+    run_ = calibrate_folder(args.folder, args.output, options, objects=dict(args.objects),
+                            cameras=args.cams, units=args.units, overlays=not args.no_overlays,
+                            reporter=ConsoleReporter())
+    summary, paths = run_.summary, run_.paths
     for name, cam in summary["cameras"].items():
         trap = f", trapezoid for {cam['tilt_deg']:.2f} deg tilt" if cam["trapezoid"] else ""
         info(f"{name}: {cam['n_beads']} beads, reprojection RMS "
@@ -93,6 +88,5 @@ def run(args: argparse.Namespace) -> int:
         info(f"note: {note}")
     info(f"wrote {paths['cameras']}, {paths['dlt']}, {paths['report_md']}")
     if args.json:
-        summary["output"] = str(args.output)
-        emit_json(summary)
+        emit_json(run_.to_json())
     return 0

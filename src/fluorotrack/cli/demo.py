@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from fluorotrack.demo import DemoSettings
+    from fluorotrack.pipeline.demo import DemoSettings
 
 NAME = "demo"
 HELP = ("run the whole pipeline on the real CT (fetch, mesh, simulate, calibrate, register, "
@@ -17,7 +17,7 @@ HELP = ("run the whole pipeline on the real CT (fetch, mesh, simulate, calibrate
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the command's arguments."""
-    from fluorotrack.demo import DemoSettings
+    from fluorotrack.pipeline.demo import DemoSettings
 
     d = DemoSettings()
     parser.add_argument("-o", "--output", type=Path, default=Path("demo-output"),
@@ -39,10 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def settings_from_args(args: argparse.Namespace) -> DemoSettings:
-    """Return the :class:`~fluorotrack.demo.DemoSettings` the arguments ask for."""
+    """Return the :class:`~fluorotrack.pipeline.demo.DemoSettings` the arguments ask for."""
     from dataclasses import replace
 
-    from fluorotrack.demo import QUICK, DemoSettings
+    from fluorotrack.pipeline.demo import QUICK, DemoSettings
 
     settings: DemoSettings = QUICK if args.quick else DemoSettings()
     changes = {}
@@ -62,8 +62,10 @@ def run(args: argparse.Namespace) -> int:
     from rich.markdown import Markdown
     from rich.table import Table
 
-    from fluorotrack.cli._common import console, emit_json, info
-    from fluorotrack.demo import BUDGET_S, TRIALS, run_demo, summary_lines, timing_rows
+    from fluorotrack.cli._common import ConsoleReporter, console, emit_json, info
+    from fluorotrack.pipeline.demo import run_demo
+    from fluorotrack.pipeline.demo_index import summary_lines, timing_rows
+    from fluorotrack.pipeline.demo_steps import BUDGET_S, TRIALS
 
     settings = settings_from_args(args)
     info(f"[bold]fluorotrack demo[/] into {args.output.resolve()}")
@@ -71,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     info(f"(chosen to finish within {BUDGET_S // 60} minutes on 2 cores; --quick for a smoke "
          "run, --binning/--frames for other sizes)")
     run_ = run_demo(args.output, settings, force=args.force,
-                    log=lambda line: info(f"[cyan]demo[/] {line}"))
+                    log=lambda line: info(f"[cyan]demo[/] {line}"), reporter=ConsoleReporter())
     titles = {"static": "spine4-static (articulated) vs Ito et al. (2015) Table 1",
               "single": "single-L1 (unarticulated) vs Ito et al. (2015) Table 1",
               "dynamic": "spine4-dynamic (tracked) vs Ito et al. (2015) Table 2"}

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from fluorotrack.cli._common import console, emit_json, info, progress
+from fluorotrack.cli._common import ConsoleReporter, console, emit_json, info
 from fluorotrack.errors import InputError
 
 NAME = "mesh"
@@ -189,30 +189,18 @@ def _report(results: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mesh``."""
-    from fluorotrack.io.meshes import read_mesh
     from fluorotrack.models.anatomy import VERTEBRA_REFERENCE_LPS
-    from fluorotrack.models.segmentation import mask_from_label, mask_from_threshold
-    from fluorotrack.models.volume import read_volume, world_to_index
-    from fluorotrack.pipeline.meshes import (
-        bone_volume_path,
-        build_bone_model,
-        demo_results,
-        render_meshes_png,
-        write_volume_beside_mesh,
-    )
+    from fluorotrack.pipeline.meshes import MeshOptions, mesh_bones, mesh_demo
 
     if args.faces < 100:
         raise InputError(f"--faces: must be at least 100, got {args.faces}")
-    out_dir: Path = args.output
     landmarks = _read_landmarks(args.landmarks)
-    reference = VERTEBRA_REFERENCE_LPS if args.axes == "vertebra" else None
+    reporter = ConsoleReporter()
     if args.demo:
         if args.ct is not None or args.labels or args.threshold is not None or args.landmarks:
             raise InputError("--demo: takes no CT, --labels, --threshold or --landmarks")
-        info(f"meshing T11, T12, L1, L2 of the real CT into {out_dir}")
-        results = demo_results(out_dir, target_faces=args.faces, fmt=args.fmt, quiet=False,
-                               volumes=not args.no_volume)
-        title = "fluorotrack demo vertebrae (diffdrr 0.6.1 chest CT)"
+        run_ = mesh_demo(args.output, target_faces=args.faces, fmt=args.fmt,
+                         volumes=not args.no_volume, reporter=reporter)
     else:
         if args.ct is None:
             raise InputError("CT: give a CT volume, or --demo")
@@ -221,83 +209,27 @@ def run(args: argparse.Namespace) -> int:
         spacing = _parse_spacing(args.spacing)
         if (args.labels is None) == (args.threshold is None):
             raise InputError("mesh: give either --labels with --bone, or --threshold with --seed")
-        jobs: list[tuple[str, Any]] = []
+        bones, seeds = {}, {}
         if args.labels is not None:
             structures = args.structures or args.labels.parent / "structures.csv"
             bones = _parse_bones(args.bone, structures)
             if not bones:
                 raise InputError("--labels: give at least one --bone NAME=LABEL")
-            labels = read_volume(args.labels, spacing=spacing)
-            affine = labels.affine
-            ct = None
-            if not args.no_volume:
-                ct = read_volume(args.ct, spacing=spacing)
-                if ct.shape != labels.shape or not np.allclose(ct.affine, affine, atol=1e-3):
-                    raise InputError(f"{args.labels}: not on the grid of the CT {args.ct} "
-                                     "(shape or geometry differ); the bone volumes need both "
-                                     "on one grid (or --no-volume)")
-            for name, label in bones.items():  # fail before any work is done
-                if not np.any(labels.data == label):
-                    raise InputError(f"{args.labels}: label {label} of bone {name} is not in "
-                                     "the label map")
-            for name, label in bones.items():
-                jobs.append((name, lambda label=label: mask_from_label(labels, label)))
-            volume_ct = ct
         else:
             seeds = _parse_seeds(args.seed)
             if not seeds:
                 raise InputError("--threshold: give at least one --seed [NAME=]X,Y,Z")
-            ct = read_volume(args.ct, spacing=spacing)
-            affine = ct.affine
-            for name, seed in seeds.items():
-                ijk = np.rint(world_to_index(ct, seed))
-                if np.any(ijk < 0) or np.any(ijk >= np.asarray(ct.shape)):
-                    raise InputError(f"--seed {name}: {seed.tolist()} is outside the CT "
-                                     f"{args.ct}")
-            for name, seed in seeds.items():
-                jobs.append((name, lambda seed=seed: mask_from_threshold(
-                    ct, args.threshold, seed, upper=args.upper)))
-            volume_ct = None if args.no_volume else ct
-        unknown = set(landmarks) - {name for name, _ in jobs}
-        if unknown:
-            raise InputError(f"{args.landmarks}: landmarks for unknown bone(s) "
-                             f"{', '.join(sorted(unknown))}")
-        results = {}
-        with progress("meshing", len(jobs), unit="bones") as advance:
-            for name, make_mask in jobs:
-                lm = landmarks.get(name)
-                mask = make_mask()
-                results[name] = build_bone_model(
-                    mask,
-                    affine,
-                    name,
-                    out_dir,
-                    target_faces=args.faces,
-                    fmt=args.fmt,
-                    reference=reference,
-                    landmarks=None if lm is None else lm["points"],
-                    recipe=None if lm is None else lm["recipe"],
-                    provenance={"source": str(args.labels or args.ct)},
-                )
-                if volume_ct is not None:
-                    write_volume_beside_mesh(volume_ct, mask, results[name].mesh_path)
-                advance()
-        title = f"bone models of {args.ct.name}"
-    png = render_meshes_png(
-        {name: read_mesh(res.mesh_path) for name, res in results.items()},
-        out_dir / "meshes.png",
-        title=title,
-    )
-    _report(results)
-    volumes = {name: bone_volume_path(res.mesh_path) for name, res in results.items()}
-    volumes = {name: path for name, path in volumes.items()
-               if not args.no_volume and path.is_file()}
-    info(f"wrote {len(results)} meshes, frame files, {len(volumes)} bone volumes and {png}")
+        options = MeshOptions(
+            labels=args.labels, bones=bones, threshold=args.threshold, upper=args.upper,
+            seeds=seeds, landmarks=landmarks, target_faces=args.faces, fmt=args.fmt,
+            reference=VERTEBRA_REFERENCE_LPS if args.axes == "vertebra" else None,
+            spacing=spacing, volumes=not args.no_volume,
+        )
+        run_ = mesh_bones(args.ct, args.output, options, landmarks_source=args.landmarks,
+                          reporter=reporter)
+    _report(run_.results)
+    info(f"wrote {len(run_.results)} meshes, frame files, {len(run_.volumes)} bone volumes "
+         f"and {run_.png}")
     if args.json:
-        emit_json({
-            "output": str(out_dir),
-            "png": str(png),
-            "bones": [{**res.to_json(), "volume": str(volumes[name]) if name in volumes else None}
-                      for name, res in results.items()],
-        })
+        emit_json(run_.to_json())
     return 0

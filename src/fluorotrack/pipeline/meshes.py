@@ -39,6 +39,7 @@ from fluorotrack.models.meshing import (
     mesh_from_mask_with_info,
     mesh_quality,
 )
+from fluorotrack.pipeline.progress import SILENT, Reporter
 
 #: Bump when the meshing method changes: cached demo outputs of another version are rebuilt.
 DEMO_VERSION = "demo-meshes/2"
@@ -314,9 +315,9 @@ def demo_results(
         entry["mesh"], entry["frame"] = res.mesh_path.name, res.frame_path.name
         entries.append(entry)
     doc = {"key": key, "bones": entries}
-    tmp = out_dir / (MANIFEST_NAME + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, out_dir / MANIFEST_NAME)
+    from fluorotrack.io._files import atomic_write_text
+
+    atomic_write_text(out_dir / MANIFEST_NAME, json.dumps(doc, indent=2) + "\n")
     return results
 
 
@@ -446,3 +447,190 @@ def render_meshes_png(
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
     return path
+
+
+@dataclass
+class MeshRun:
+    """What :func:`mesh_demo` or :func:`mesh_bones` wrote.
+
+    Attributes
+    ----------
+    output : Path
+    png : Path
+        The picture of the meshes (two views).
+    results : dict of str to BoneMeshResult
+    volumes : dict of str to Path
+        The bone CT volumes written beside the meshes (bones without one are absent).
+    """
+
+    output: Path
+    png: Path
+    results: dict[str, BoneMeshResult]
+    volumes: dict[str, Path] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """Return the summary ``fluorotrack mesh --json`` prints."""
+        return {"output": str(self.output), "png": str(self.png),
+                "bones": [{**res.to_json(), "volume": str(self.volumes[name])
+                           if name in self.volumes else None}
+                          for name, res in self.results.items()]}
+
+
+def _with_png(out_dir: Path, results: dict[str, BoneMeshResult], title: str,
+              volumes: bool) -> MeshRun:
+    from fluorotrack.io.meshes import read_mesh
+
+    png = render_meshes_png({name: read_mesh(res.mesh_path) for name, res in results.items()},
+                            out_dir / "meshes.png", title=title)
+    paths = {name: bone_volume_path(res.mesh_path) for name, res in results.items()}
+    paths = {name: path for name, path in paths.items() if volumes and path.is_file()}
+    return MeshRun(out_dir, png, results, paths)
+
+
+def mesh_demo(
+    out_dir: str | os.PathLike[str],
+    *,
+    target_faces: int = DEFAULT_TARGET_FACES,
+    fmt: str = "stl",
+    volumes: bool = True,
+    reporter: Reporter = SILENT,
+) -> MeshRun:
+    """Mesh (or re-use) T11, T12, L1, L2 of the real CT into ``out_dir``, with their picture.
+
+    See :func:`demo_meshes` for the files and the cache; ``volumes``: also each bone's CT
+    volume beside its mesh.
+    """
+    out = Path(out_dir)
+    reporter.message(f"meshing T11, T12, L1, L2 of the real CT into {out}")
+    results = demo_results(out, target_faces=target_faces, fmt=fmt, quiet=False,
+                           volumes=volumes)
+    return _with_png(out, results, "fluorotrack demo vertebrae (diffdrr 0.6.1 chest CT)",
+                     volumes)
+
+
+@dataclass(frozen=True)
+class MeshOptions:
+    """How :func:`mesh_bones` finds and meshes the bones of a CT.
+
+    Either ``labels`` with ``bones`` (name -> label), or ``threshold`` with ``seeds``
+    (name -> world point in the bone).
+
+    Attributes
+    ----------
+    labels : Path or None
+        Label map on the CT's grid.
+    bones : mapping of str to int
+    threshold : float or None
+        Lower HU threshold.
+    upper : float or None
+        Upper HU threshold.
+    seeds : mapping of str to (3,) array
+    landmarks : mapping
+        Bone -> ``{"recipe": str, "points": {name: (3,) array}}``: a landmark frame instead
+        of the inertia frame.
+    reference : (3, 3) array or None
+        Sign/order rule of the inertia frame
+        (:data:`~fluorotrack.models.anatomy.VERTEBRA_REFERENCE_LPS`), None: principal axes.
+    target_faces : int
+    fmt : str
+    spacing : (3,) tuple of float, optional
+        Voxel size (mm) of a TIFF-stack CT, which holds none.
+    volumes : bool
+        Also write each bone's CT volume ``<bone>.nii.gz`` beside its mesh.
+    """
+
+    labels: Path | None = None
+    bones: Mapping[str, int] = field(default_factory=dict)
+    threshold: float | None = None
+    upper: float | None = None
+    seeds: Mapping[str, np.ndarray] = field(default_factory=dict)
+    landmarks: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    reference: np.ndarray | None = None
+    target_faces: int = DEFAULT_TARGET_FACES
+    fmt: str = "stl"
+    spacing: tuple[float, float, float] | None = None
+    volumes: bool = True
+
+
+def _mask_jobs(ct_path: Path, options: MeshOptions
+               ) -> tuple[np.ndarray, list[tuple[str, Any]], Any]:
+    """Return the affine, ``(name, make_mask)`` per bone and the CT for the bone volumes.
+
+    Everything is checked before any meshing; the CT is None without ``options.volumes``.
+    """
+    from fluorotrack.models.segmentation import mask_from_label, mask_from_threshold
+    from fluorotrack.models.volume import read_volume, world_to_index
+
+    jobs: list[tuple[str, Any]] = []
+    if options.labels is not None:
+        labels = read_volume(options.labels, spacing=options.spacing)
+        affine = labels.affine
+        ct = None
+        if options.volumes:
+            ct = read_volume(ct_path, spacing=options.spacing)
+            if ct.shape != labels.shape or not np.allclose(ct.affine, affine, atol=1e-3):
+                raise InputError(f"{options.labels}: not on the grid of the CT {ct_path} "
+                                 "(shape or geometry differ); the bone volumes need both "
+                                 "on one grid (or --no-volume)")
+        for name, label in options.bones.items():  # fail before any work is done
+            if not np.any(labels.data == label):
+                raise InputError(f"{options.labels}: label {label} of bone {name} is not in "
+                                 "the label map")
+        for name, label in options.bones.items():
+            jobs.append((name, lambda label=label: mask_from_label(labels, label)))
+        return affine, jobs, ct
+    ct = read_volume(ct_path, spacing=options.spacing)
+    for name, seed in options.seeds.items():
+        ijk = np.rint(world_to_index(ct, seed))
+        if np.any(ijk < 0) or np.any(ijk >= np.asarray(ct.shape)):
+            raise InputError(f"--seed {name}: {seed.tolist()} is outside the CT {ct_path}")
+    for name, seed in options.seeds.items():
+        jobs.append((name, lambda seed=seed: mask_from_threshold(
+            ct, options.threshold, seed, upper=options.upper)))
+    return ct.affine, jobs, ct if options.volumes else None
+
+
+def mesh_bones(
+    ct_path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    options: MeshOptions,
+    *,
+    landmarks_source: str | os.PathLike[str] | None = None,
+    reporter: Reporter = SILENT,
+) -> MeshRun:
+    """Mesh the bones of a CT into ``out_dir`` (meshes, frame files, volumes, ``meshes.png``).
+
+    Parameters
+    ----------
+    ct_path : path-like
+        The CT volume.
+    out_dir : path-like
+        Output folder (created).
+    options : MeshOptions
+    landmarks_source : path-like, optional
+        Where ``options.landmarks`` came from (named in the error about unknown bones).
+    reporter : Reporter
+        Receives the progress of the bones.
+    """
+    ct_path, out = Path(ct_path), Path(out_dir)
+    affine, jobs, volume_ct = _mask_jobs(ct_path, options)
+    unknown = set(options.landmarks) - {name for name, _ in jobs}
+    if unknown:
+        raise InputError(f"{landmarks_source}: landmarks for unknown bone(s) "
+                         f"{', '.join(sorted(unknown))}")
+    results = {}
+    with reporter.progress("meshing", len(jobs), unit="bones") as advance:
+        for name, make_mask in jobs:
+            lm = options.landmarks.get(name)
+            mask = make_mask()
+            results[name] = build_bone_model(
+                mask, affine, name, out, target_faces=options.target_faces,
+                fmt=options.fmt, reference=options.reference,
+                landmarks=None if lm is None else lm["points"],
+                recipe=None if lm is None else lm["recipe"],
+                provenance={"source": str(options.labels or ct_path)},
+            )
+            if volume_ct is not None:
+                write_volume_beside_mesh(volume_ct, mask, results[name].mesh_path)
+            advance()
+    return _with_png(out, results, f"bone models of {ct_path.name}", options.volumes)

@@ -159,42 +159,35 @@ class TrackingOptions:
                 **asdict(self.template), **asdict(self.status)}
 
 
-def parse_frames(text: str | None, n_frames: int) -> tuple[int, int]:
-    """Parse a ``a:b`` frame range (Python slice rules, ``b`` excluded).
+def registration_table(trial: Any, similarity: str | None = None, *,
+                       defaults: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Return the ``[registration]`` settings that ``register`` and ``track`` use for a trial.
 
-    Parameters
-    ----------
-    text : str or None
-        ``"a:b"``, ``"a:"``, ``":b"`` or a single frame ``"a"``; None: every frame.
-    n_frames : int
-        Frames in the trial.
-
-    Returns
-    -------
-    (start, stop) : tuple of int
-        ``0 <= start < stop <= n_frames``.
+    The trial's table; a ``similarity`` given here replaces its similarity; when neither
+    names one, ``defaults`` fill the keys the table leaves out: tracking's
+    :data:`~fluorotrack.registration.options.RECOMMENDED_SETTINGS` unless given
+    (:func:`fluorotrack.pipeline.register.register_trial` gives
+    :func:`~fluorotrack.registration.options.recommended_settings` of the trial). The one
+    place of this merge.
     """
-    if text is None:
-        start, stop = 0, n_frames
-    else:
-        parts = text.split(":")
-        try:
-            if len(parts) == 1:
-                start = int(parts[0])
-                stop = start + 1
-            elif len(parts) == 2:
-                start = int(parts[0]) if parts[0].strip() else 0
-                stop = int(parts[1]) if parts[1].strip() else n_frames
-            else:
-                raise ValueError
-        except ValueError:
-            raise InputError(f"--frames: {text!r} is not a range a:b") from None
-        if start < 0 or stop < 0:
-            raise InputError(f"--frames: {text!r}: frames are counted from 0, no negatives")
-    stop = min(stop, n_frames)
-    if start >= stop:
-        raise InputError(f"--frames: {text!r} selects no frame of the trial's {n_frames}")
-    return start, stop
+    table = dict((trial.options or {}).get("registration", {}) or {})
+    if similarity is not None:
+        table["similarity"] = similarity
+    elif "similarity" not in table:
+        table = {**(RECOMMENDED_SETTINGS if defaults is None else defaults), **table}
+    return table
+
+
+def parse_frames(text: str | None, n_frames: int) -> tuple[int, int]:
+    """Return ``(start, stop)`` of a ``--frames`` range, ``0 <= start < stop <= n_frames``.
+
+    The syntax (``K``, ``A:B``, negative values from the end) is that of the one parser,
+    :func:`fluorotrack.io.frame_range.parse_frame_range`.
+    """
+    from fluorotrack.io.frame_range import parse_frame_range
+
+    frames = parse_frame_range(text, n_frames)
+    return frames.start, frames.stop
 
 
 def frame_order(start: int, stop: int, *, reverse: bool = False) -> list[int]:
@@ -308,11 +301,8 @@ class Tracker:
             options = TrackingOptions.from_mapping(table, source=f"{trial.path}: [tracking]")
         self.options = options
         if registrar is None and registration is None:
-            table = dict((trial.options or {}).get("registration", {}) or {})
-            if "similarity" not in table:
-                table = {**RECOMMENDED_SETTINGS, **table}
             registration = RegistrationOptions.from_mapping(
-                table, source=f"{trial.path}: [registration]"
+                registration_table(trial), source=f"{trial.path}: [registration]"
             )
         self.registrar = registrar or registrar_from_trial(trial, registration)
         self.cameras = self.registrar.cameras

@@ -1,0 +1,200 @@
+"""Register chosen frames of a trial, each frame on its own (``fluorotrack register``)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fluorotrack.errors import InputError
+from fluorotrack.pipeline.progress import SILENT, Reporter
+
+
+@dataclass(frozen=True)
+class RegisterOptions:
+    """What ``fluorotrack register`` lets a user choose.
+
+    Attributes
+    ----------
+    frames : str or None
+        A ``--frames`` range (:func:`fluorotrack.io.frame_range.parse_frame_range`); None: all.
+    initial : Path or None
+        A poses.csv with one row per frame and bone; None: the trial's ``initial_pose`` for
+        every frame.
+    similarity : str or None
+        ``paper``, ``gaussian``, ``gradient``, ``pathlength`` or ``drr``; None: the trial's
+        ``[registration]`` table, else the recommended settings.
+    use_penalty : bool
+        False leaves out the penetration penalty of Eq. 2.
+    overwrite : bool
+        Replace the results already in the output folder (of register, track or another
+        run); without it such a folder is refused (:class:`~fluorotrack.io.run_folder.RunFolder`).
+    """
+
+    frames: str | None = None
+    initial: Path | None = None
+    similarity: str | None = None
+    use_penalty: bool = True
+    overwrite: bool = False
+
+
+def initial_poses(trial: Any, frames: list[int], path: Path | None, *,
+                  reporter: Reporter = SILENT) -> dict[int, dict[str, np.ndarray]]:
+    """Return the initial pose of every bone in every chosen frame.
+
+    Parameters
+    ----------
+    trial : Trial
+        The loaded trial.
+    frames : list of int
+        Chosen frames.
+    path : Path or None
+        A poses.csv with one row per frame and bone, or None for the trial's
+        ``initial_pose`` (the same for every frame); a bone without one is found in each
+        frame by the search of ``fluorotrack init``
+        (:func:`fluorotrack.pipeline.initialize.missing_initial_poses`).
+    reporter : Reporter
+        Told when the search runs.
+
+    Returns
+    -------
+    dict of int to dict of str to (4, 4) array
+    """
+    bones = list(trial.bones)
+    if path is None:
+        missing = [b for b in bones if trial.bones[b].initial_pose is None]
+        if missing:
+            from fluorotrack.pipeline.initialize import missing_initial_poses
+
+            reporter.message(f"bone(s) {', '.join(missing)} have no initial_pose: searching "
+                             "for them in every frame (fluorotrack init; "
+                             "docs/initialization.md)")
+            return missing_initial_poses(trial, frames)
+        return {f: {b: trial.bones[b].initial_pose for b in bones} for f in frames}
+    from fluorotrack.io.poses import poses_by_bone, read_poses_csv
+
+    by_bone = poses_by_bone(read_poses_csv(path))
+    out: dict[int, dict[str, np.ndarray]] = {}
+    for f in frames:
+        per: dict[str, np.ndarray] = {}
+        for b in bones:
+            tf = by_bone.get(b, {}).get(f)
+            if tf is None:
+                raise InputError(f"{path}: no pose for bone {b} in frame {f}")
+            per[b] = tf
+        out[f] = per
+    return out
+
+
+@dataclass
+class RegisterRun:
+    """What :func:`register_trial` wrote.
+
+    Attributes
+    ----------
+    trial, output, poses, frames_jsonl : Path
+    results : list of FrameResult
+        One per registered frame, in order.
+    options : RegistrationOptions
+        The registration settings used.
+    """
+
+    trial: Path
+    output: Path
+    poses: Path
+    frames_jsonl: Path
+    results: list[Any] = field(default_factory=list)
+    options: Any = None
+
+    def to_json(self) -> dict[str, Any]:
+        """Return the summary ``fluorotrack register --json`` prints."""
+        results = self.results
+        seconds = float(sum(r.seconds for r in results))
+        evaluations = int(sum(r.evaluations for r in results))
+        return {
+            "trial": str(self.trial),
+            "output": str(self.output),
+            "poses": str(self.poses),
+            "frames_jsonl": str(self.frames_jsonl),
+            "frames": len(results),
+            "converged": sum(r.converged for r in results),
+            "seconds_per_frame": seconds / len(results),
+            "evaluations_per_second": evaluations / seconds if seconds > 0 else 0.0,
+            "mean_objective": float(np.mean([r.objective for r in results])),
+            "options": self.options.to_dict(),
+        }
+
+
+def register_trial(
+    trial_path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    options: RegisterOptions | None = None,
+    *,
+    reporter: Reporter = SILENT,
+) -> RegisterRun:
+    """Register the chosen frames of a trial; write ``poses.csv`` and ``frames.jsonl``.
+
+    Parameters
+    ----------
+    trial_path : path-like
+        Trial folder or its ``trial.toml``.
+    out_dir : path-like
+        Output folder (created, locked while it is written): ``poses.csv`` (``score``,
+        ``status`` columns), ``frames.jsonl`` (one record per frame), both written
+        atomically, and ``run.json``.
+    options : RegisterOptions, optional
+    reporter : Reporter
+        Receives a message and the progress of the frames.
+    """
+    from fluorotrack.io._files import atomic_path, atomic_writer, source_hash
+    from fluorotrack.io.frame_range import parse_frame_range
+    from fluorotrack.io.frame_records import FrameRecord, dumps_record
+    from fluorotrack.io.poses import PoseCsvAppender, PoseRow
+    from fluorotrack.io.run_folder import RunFolder, trial_fingerprint
+    from fluorotrack.io.trial import load_trial
+    from fluorotrack.registration.options import recommended_settings
+    from fluorotrack.registration.solve import RegistrationOptions, registrar_from_trial
+    from fluorotrack.tracking.loop import registration_table
+
+    options = options or RegisterOptions()
+    trial = load_trial(trial_path)
+    table = registration_table(trial, options.similarity,
+                               defaults=recommended_settings(trial))
+    if not options.use_penalty:
+        table["use_penalty"] = False
+    reg_options = RegistrationOptions.from_mapping(table,
+                                                   source=f"{trial.path}: [registration]")
+    frames = list(parse_frame_range(options.frames, trial.n_frames))
+    initial = initial_poses(trial, frames, options.initial, reporter=reporter)
+    registrar = registrar_from_trial(trial, reg_options)
+    out = Path(out_dir)
+    run = RegisterRun(trial.path, out, out / "poses.csv", out / "frames.jsonl",
+                      options=reg_options)
+    settings = {"frames": frames, "options": reg_options.to_dict(),
+                "initial": {f: initial[f] for f in frames}}
+    fingerprint = trial_fingerprint(trial, settings,
+                                    code=source_hash("fluorotrack.registration.solve"))
+    reporter.message(f"registering {len(frames)} frame(s) of {trial.name}: "
+                     f"{', '.join(trial.bones)}")
+    with (
+        RunFolder(out, "register", fingerprint, overwrite=options.overwrite),
+        atomic_path(run.poses) as poses_tmp,
+        atomic_writer(run.frames_jsonl) as jsonl,
+        PoseCsvAppender(poses_tmp, ["score", "status"], overwrite=True) as rows,
+        reporter.progress("register", len(frames)) as advance,
+    ):
+        for f in frames:
+            prepared = registrar.prepare(trial.read_frame(f), frame=f)
+            res = registrar.register(prepared, initial[f], frame=f)
+            rows.append(
+                PoseRow(f, b, res.poses[b], {"score": res.scores[b],
+                                             "status": res.status_of(b)})
+                for b in res.poses
+            )
+            jsonl.write(dumps_record(FrameRecord.from_result(res)))
+            run.results.append(res)
+            advance()
+    return run

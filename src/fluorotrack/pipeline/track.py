@@ -1,0 +1,115 @@
+"""Track the bones of a trial through its frames (``fluorotrack track``)."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from fluorotrack.errors import InputError
+from fluorotrack.pipeline.progress import SILENT, Reporter
+
+
+@dataclass(frozen=True)
+class TrackOptions:
+    """What ``fluorotrack track`` lets a user choose.
+
+    Attributes
+    ----------
+    frames : str or None
+        A ``--frames`` range (:func:`fluorotrack.io.frame_range.parse_frame_range`); None: all.
+    reverse : bool
+        Track from the last frame of the range to the first.
+    resume : bool
+        Continue the run in the output folder after its last complete frame.
+    overwrite : bool
+        Replace a run already in the output folder.
+    predictor : str or None
+        ``template``, ``velocity`` or ``previous``; None: the trial's ``[tracking]`` table.
+    initial : Path or None
+        A poses.csv giving the first tracked frame's starting poses.
+    """
+
+    frames: str | None = None
+    reverse: bool = False
+    resume: bool = False
+    overwrite: bool = False
+    predictor: str | None = None
+    initial: Path | None = None
+
+
+def initial_from(path: Path, frame: int, bones: list[str]) -> dict[str, Any]:
+    """Return the poses of ``bones`` in ``frame`` of the poses.csv ``path``."""
+    from fluorotrack.io.poses import read_poses_csv
+
+    rows = {r.bone: r.tf_world_bone for r in read_poses_csv(path) if r.frame == frame}
+    missing = [b for b in bones if b not in rows]
+    if missing:
+        raise InputError(f"{path}: no pose of {', '.join(missing)} in frame {frame}")
+    return rows
+
+
+def track_trial(
+    trial_path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    options: TrackOptions | None = None,
+    *,
+    reporter: Reporter = SILENT,
+) -> Any:
+    """Track a trial into ``out_dir`` (``poses.csv``, ``frames.jsonl``, ``track.json``).
+
+    Parameters
+    ----------
+    trial_path : path-like
+        Trial folder or its ``trial.toml``.
+    out_dir : path-like
+        Output folder.
+    options : TrackOptions, optional
+    reporter : Reporter
+        Receives the notes and the progress of the frames.
+
+    Returns
+    -------
+    TrackSummary
+        :meth:`fluorotrack.tracking.loop.Tracker.run`'s summary (``to_json()``).
+    """
+    from fluorotrack.io.trial import load_trial
+    from fluorotrack.tracking.loop import Tracker, TrackingOptions, frame_order, parse_frames
+
+    options = options or TrackOptions()
+    out = Path(out_dir)
+    trial = load_trial(trial_path)
+    table = (trial.options or {}).get("tracking", {})
+    tracking = TrackingOptions.from_mapping(table, source=f"{trial.path}: [tracking]")
+    if options.predictor is not None:
+        tracking = replace(tracking, predictor=options.predictor)
+    start, stop = parse_frames(options.frames, trial.n_frames)
+    order = frame_order(start, stop, reverse=options.reverse)
+    tracker = Tracker(trial, options=tracking)
+    initial = None
+    missing = [n for n, s in trial.bones.items() if s.initial_pose is None]
+    if options.initial is not None:
+        initial = initial_from(options.initial, order[0], list(tracker.bones))
+    elif options.resume and (out / "track.json").is_file() and missing:
+        import json
+
+        import numpy as np
+
+        stored = json.loads((out / "track.json").read_text()).get("initial") or {}
+        initial = {n: np.asarray(t, dtype=np.float64) for n, t in stored.items()}
+    elif not options.resume and missing:
+        from fluorotrack.pipeline.initialize import missing_initial_poses
+
+        reporter.message(f"bone(s) {', '.join(missing)} have no initial_pose: searching for "
+                         f"them in frame {order[0]} (fluorotrack init; docs/initialization.md)")
+        initial = missing_initial_poses(trial, [order[0]])[order[0]]
+    elif order[0] != 0 and not options.resume:
+        reporter.message(f"[yellow]note:[/] starting at frame {order[0]} from the trial's "
+                         "initial_pose (given for frame 0); use --initial POSES_CSV to start "
+                         "from tracked poses")
+    reporter.message(f"tracking {len(tracker.bones)} bone(s) through {len(order)} frame(s) of "
+                     f"{trial.name} ({tracking.predictor} prediction) into {out_dir}")
+    with reporter.progress("track", total=len(order)) as advance:
+        return tracker.run(out, order, resume=options.resume, overwrite=options.overwrite,
+                           initial=initial, on_frame=lambda rec: advance(1))
