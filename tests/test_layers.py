@@ -42,14 +42,35 @@ def module_name(root: Path, path: Path) -> str:
     return ".".join(parts)
 
 
-def imports_of(root: Path, path: Path) -> set[str]:
-    """Modules of the package (by dotted name) that the file ``path`` imports anywhere."""
+def _import_nodes(tree: ast.AST, load_time_only: bool) -> list[ast.AST]:
+    """Import statements of a module: all, or only those run when it loads (not in a def)."""
+    if not load_time_only:
+        return [n for n in ast.walk(tree) if isinstance(n, ast.Import | ast.ImportFrom)]
+    out, todo = [], [tree]
+    while todo:
+        node = todo.pop()
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+                continue
+            if isinstance(child, ast.Import | ast.ImportFrom):
+                out.append(child)
+            todo.append(child)
+    return out
+
+
+def imports_of(root: Path, path: Path, *, load_time_only: bool = False) -> set[str]:
+    """Modules of the package (by dotted name) that the file ``path`` imports.
+
+    Every import anywhere in the file, or with ``load_time_only`` those that run when the
+    module loads (imports inside functions left out).
+    """
     package = root.name
     name = module_name(root, path)
     here = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
     modules = {module_name(root, p) for p in root.rglob("*.py")}
     found: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_bytes(), filename=str(path))):
+    tree = ast.parse(path.read_bytes(), filename=str(path))
+    for node in _import_nodes(tree, load_time_only):
         if isinstance(node, ast.Import):
             found.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
@@ -109,8 +130,14 @@ def check_layers(root: Path) -> list[str]:
 
 
 def find_cycle(root: Path) -> list[str]:
-    """Return one import cycle among the modules under ``root`` (empty list when none)."""
-    graph = {module_name(root, p): imports_of(root, p) for p in sorted(root.rglob("*.py"))}
+    """Return one import cycle among the modules under ``root`` (empty list when none).
+
+    The graph is that of the imports run when a module loads: an import inside a function
+    (done late, on purpose, for speed or optional dependencies) still obeys the layer order
+    but does not make a cycle at import time.
+    """
+    graph = {module_name(root, p): imports_of(root, p, load_time_only=True)
+             for p in sorted(root.rglob("*.py"))}
     state: dict[str, int] = {}
     stack: list[str] = []
 
@@ -208,7 +235,9 @@ def test_checker_fails_on_a_module_outside_every_layer(tmp_path: Path) -> None:
 
 
 def test_cycle_finder_fails_on_a_planted_cycle(tmp_path: Path) -> None:
-    root = _tree(tmp_path, {**CLEAN, "io/trial.py": "def f():\n    from . import meshes\n"})
+    lazy = {**CLEAN, "io/trial.py": "def f():\n    from . import meshes\n"}
+    assert find_cycle(_tree(tmp_path / "lazy", lazy)) == []  # resolved when f runs
+    root = _tree(tmp_path / "eager", {**CLEAN, "io/trial.py": "from . import meshes\n"})
     assert check_layers(root) == []
     cycle = find_cycle(root)
     assert cycle[0] == cycle[-1]
