@@ -224,6 +224,11 @@ def read_calibration(
     ------
     InputError
         A missing or malformed file, an unknown object or camera, a missing image.
+
+    Notes
+    -----
+    Longer than 80 lines because it is a flat sequence of checks of the calibration folder's keys,
+    each raising one clear InputError, in the order of the format page.
     """
     folder = Path(folder)
     path = folder if folder.suffix == ".toml" else folder / "calibration.toml"

@@ -36,7 +36,11 @@ _SUFFIX = {".tra": "tra", ".toml": "cameras-toml", ".txt": "mayacam"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the arguments of ``convert``."""
+    """Add the arguments of ``convert``.
+
+    Longer than 80 lines because it is one ``add_argument`` call per option, in the order
+    ``--help`` shows them.
+    """
     parser.add_argument(
         "inputs",
         nargs="+",

@@ -156,6 +156,43 @@ def _page(out: Path, trial: Any, result: Any, tracked: list[str], joints: list[A
     return page
 
 
+def _figures(out: Path, trial: Any, result: Any, bones: dict[str, Any], tracked: list[str],
+             joints: list[Any], truth_joints: dict[str, Any], table: Any,
+             options: ReportOptions, reporter: Reporter) -> dict[str, Any]:
+    """Write the plots, the overlays and the exports; return what the page shows."""
+    from fluorotrack.report.exports import export_all
+    from fluorotrack.report.overlays import write_overlays
+    from fluorotrack.report.plots import plot_errors, plot_joint, plot_scores
+
+    frame_rate = trial.frame_rate
+    plots_dir = out / "plots"
+    figures: dict[str, Any] = {"joints": [], "errors": []}
+    for joint in joints:
+        png, _svg = plot_joint(joint, plots_dir / f"joint_{joint.name}",
+                               truth=truth_joints.get(joint.name), frame_rate=frame_rate)
+        figures["joints"].append((png, f"{joint.name}: {joint.moving} relative to "
+                                       f"{joint.reference}"))
+    figures["score"], _ = plot_scores(result.scores, result.status, plots_dir / "scores",
+                                      bone_order=tracked)  # fmt: skip
+    if table is not None:
+        png, _svg = plot_errors(table, plots_dir / "errors")
+        figures["errors"].append((png, "error per frame"))
+    frames = list(range(0, trial.n_frames, options.overlay_every))
+    trapezoids = {c: s.trapezoid for c, s in trial.camera_settings.items()}
+    with reporter.progress("overlays", len(frames)) as advance:
+        overlays = write_overlays(
+            out / "overlays", frames,
+            trial.read_frame,
+            trial.cameras, {b: bones[b] for b in tracked}, result.poses,
+            trapezoids=trapezoids, gif=options.gif, frame_rate=frame_rate, progress=advance,
+        )  # fmt: skip
+    figures["overlays"], figures["gif"] = list(overlays["png"].items()), overlays["gif"]
+    figures["exports"] = export_all(out / "exports", result.rows, {b: bones[b] for b in tracked},
+                                    {b: result.poses[b] for b in tracked}, joints,
+                                    n_frames=trial.n_frames, frame_rate=frame_rate)  # fmt: skip
+    return figures
+
+
 def build_report(
     trial_path: str | os.PathLike[str],
     result_path: str | os.PathLike[str],
@@ -183,10 +220,7 @@ def build_report(
     """
     from fluorotrack.io.trial import load_trial
     from fluorotrack.pipeline.evaluate import EvaluateOptions, evaluate, load_result
-    from fluorotrack.report.exports import export_all
     from fluorotrack.report.html import write_index
-    from fluorotrack.report.overlays import write_overlays
-    from fluorotrack.report.plots import plot_errors, plot_joint, plot_scores
 
     options = options or ReportOptions()
     trial = load_trial(trial_path)
@@ -197,7 +231,6 @@ def build_report(
     tracked = [b for b in trial.bones if b in result.poses]
     if not tracked:
         raise InputError(f"{result.poses_path}: no pose of any bone of the trial")
-    frame_rate = trial.frame_rate
     joints_spec = joints_for(options, list(trial.bones), tracked)
 
     truth_path = options.truth if options.truth is not None else trial.truth
@@ -215,39 +248,16 @@ def build_report(
         accuracy_md = evaluation.markdown
     joints, truth_joints = _kinematics(trial, result, bones, options, joints_spec, truth_poses)
 
-    plots_dir = out / "plots"
-    figures: dict[str, Any] = {"accuracy_md": accuracy_md, "joints": [], "errors": []}
-    for joint in joints:
-        png, _svg = plot_joint(joint, plots_dir / f"joint_{joint.name}",
-                               truth=truth_joints.get(joint.name), frame_rate=frame_rate)
-        figures["joints"].append((png, f"{joint.name}: {joint.moving} relative to "
-                                       f"{joint.reference}"))
-    figures["score"], _ = plot_scores(result.scores, result.status, plots_dir / "scores",
-                                      bone_order=tracked)  # fmt: skip
-    if table is not None:
-        png, _svg = plot_errors(table, plots_dir / "errors")
-        figures["errors"].append((png, "error per frame"))
-
-    frames = list(range(0, trial.n_frames, options.overlay_every))
-    trapezoids = {c: s.trapezoid for c, s in trial.camera_settings.items()}
-    with reporter.progress("overlays", len(frames)) as advance:
-        overlays = write_overlays(
-            out / "overlays", frames,
-            trial.read_frame,
-            trial.cameras, {b: bones[b] for b in tracked}, result.poses,
-            trapezoids=trapezoids, gif=options.gif, frame_rate=frame_rate, progress=advance,
-        )  # fmt: skip
-    figures["overlays"], figures["gif"] = list(overlays["png"].items()), overlays["gif"]
-    figures["exports"] = export_all(out / "exports", result.rows, {b: bones[b] for b in tracked},
-                                    {b: result.poses[b] for b in tracked}, joints,
-                                    n_frames=trial.n_frames, frame_rate=frame_rate)  # fmt: skip
+    figures = _figures(out, trial, result, bones, tracked, joints, truth_joints, table,
+                       options, reporter)
+    figures["accuracy_md"] = accuracy_md
     index = write_index(out / "index.html",
                         _page(out, trial, result, tracked, joints, options, figures))
     written = {
         "index": index,
-        "plots": sorted(str(p) for p in plots_dir.glob("*")),
+        "plots": sorted(str(p) for p in (out / "plots").glob("*")),
         "overlays": [str(p) for _, p in figures["overlays"]],
-        "gif": overlays["gif"],
+        "gif": figures["gif"],
         "exports": {k: str(p) for k, p in figures["exports"].items()},
         "joints": [j.name for j in joints],
     }
