@@ -45,16 +45,16 @@ from fluorotrack.pipeline.demo_steps import (
     TRIALS,
     DemoRun,
     DemoSettings,
-    _calibrate,
-    _calibrated,
-    _evaluate,
-    _fetch,
-    _mesh,
-    _register,
-    _report,
-    _simulate,
-    _track,
+    calibrate_step,
+    calibrated_step,
     command_available,
+    evaluate_step,
+    fetch_step,
+    mesh_step,
+    register_step,
+    report_step,
+    simulate_step,
+    track_step,
 )
 from fluorotrack.pipeline.progress import SILENT, Reporter
 from fluorotrack.pipeline.steps import Step, StepStore, run_steps
@@ -71,27 +71,27 @@ def build_steps(out_dir: Path, settings: DemoSettings, reporter: Reporter = SILE
     cal_dir = out_dir / "calibration"
     s = settings
     steps = [
-        Step("fetch", "fetch the real CT (diffdrr 0.6.1 chest CT, cached)", _fetch),
+        Step("fetch", "fetch the real CT (diffdrr 0.6.1 chest CT, cached)", fetch_step),
         Step("mesh", "mesh T11, T12, L1, L2 with anatomical frames",
-             lambda: _mesh(meshes, reporter), {}, ["fetch"]),
+             lambda: mesh_step(meshes, reporter), {}, ["fetch"]),
     ]
     frames = {"calibration": None, "static": s.static_frames, "dynamic": s.dynamic_frames,
               "single": s.single_frames}
     for role, preset in TRIALS.items():
         steps.append(Step(
             f"simulate-{role}", f"simulate {preset}",
-            lambda p=preset, r=role: _simulate(p, trials / p, meshes, frames[r], s, reporter),
+            lambda p=preset, r=role: simulate_step(p, trials / p, meshes, frames[r], s, reporter),
             {"preset": preset, "frames": frames[role], "binning": s.binning, "seed": s.seed},
             ["mesh"], [trials / preset]))
     steps.append(Step(
         "calibrate", "calibrate both cameras from the calibration images",
-        lambda: _calibrate(trials / "calibration" / "calibration", cal_dir, reporter),
+        lambda: calibrate_step(trials / "calibration" / "calibration", cal_dir, reporter),
         {}, ["simulate-calibration"], [cal_dir]))
     for role in ("static", "dynamic", "single"):
         preset = TRIALS[role]
         steps.append(Step(
             f"cameras-{role}", f"use the calibrated cameras in {preset}",
-            lambda p=preset: _calibrated(trials / p, cal_dir / "cameras.demo.json"),
+            lambda p=preset: calibrated_step(trials / p, cal_dir / "cameras.demo.json"),
             {}, [f"simulate-{role}", "calibrate"]))
 
     # Without `fluorotrack calibrate` in this version, the trials keep the simulator's true
@@ -110,12 +110,12 @@ def build_steps(out_dir: Path, settings: DemoSettings, reporter: Reporter = SILE
         preset = TRIALS[role]
         steps.append(Step(
             f"register-{role}", f"register every frame of {preset} ({cameras} cameras)",
-            lambda p=preset: _register(calibrated(p), trials / p / "initial" / "poses.csv",
+            lambda p=preset: register_step(calibrated(p), trials / p / "initial" / "poses.csv",
                                        results / p, reporter),
             {"cameras": cameras}, needs(role), [results / preset]))
     steps.append(Step(
         "track-dynamic", f"track {TRIALS['dynamic']} frame by frame ({cameras} cameras)",
-        lambda: _track(calibrated(TRIALS["dynamic"]), results / TRIALS["dynamic"], reporter),
+        lambda: track_step(calibrated(TRIALS["dynamic"]), results / TRIALS["dynamic"], reporter),
         {"cameras": cameras}, needs("dynamic"), [results / TRIALS["dynamic"]]))
     for role, table, unart, run in (("static", 1, [], "register-static"),
                                     ("single", 1, ["L1"], "register-single"),
@@ -123,14 +123,14 @@ def build_steps(out_dir: Path, settings: DemoSettings, reporter: Reporter = SILE
         preset = TRIALS[role]
         steps.append(Step(
             f"evaluate-{role}", f"evaluate {preset} against truth",
-            lambda p=preset, t=table, u=unart: _evaluate(calibrated(p), results / p, t, u,
+            lambda p=preset, t=table, u=unart: evaluate_step(calibrated(p), results / p, t, u,
                                                          reporter),
             {"table": table, "unarticulated": unart}, [run]))
     for role, run in (("dynamic", "track-dynamic"), ("static", "register-static")):
         preset = TRIALS[role]
         steps.append(Step(
             f"report-{role}", f"report {preset}: joint angles, plots, overlays",
-            lambda p=preset: _report(calibrated(p), results / p, reports / p,
+            lambda p=preset: report_step(calibrated(p), results / p, reports / p,
                                      s.overlay_every, reporter),
             {"overlay_every": s.overlay_every}, [run], [reports / preset]))
     return steps

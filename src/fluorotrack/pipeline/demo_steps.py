@@ -123,14 +123,16 @@ def _as_printed(summary: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(summary, default=_plain))
 
 
-def _fetch() -> tuple[dict[str, Any], list[Path]]:
+def fetch_step() -> tuple[dict[str, Any], list[Path]]:
+    """Fetch the real CT (cached); return its paths."""
     from fluorotrack.data import fetch_ct
 
     paths = fetch_ct(quiet=False)
     return {"ct": str(paths.ct), "mask": str(paths.mask)}, [paths.ct, paths.mask]
 
 
-def _mesh(out: Path, reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+def mesh_step(out: Path, reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+    """Mesh the demo vertebrae into ``out`` (:func:`~fluorotrack.pipeline.meshes.mesh_demo`)."""
     from fluorotrack.pipeline.meshes import mesh_demo
 
     summary = _as_printed(mesh_demo(out, reporter=reporter).to_json())
@@ -144,8 +146,9 @@ def _mesh(out: Path, reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
     return data, outputs
 
 
-def _simulate(preset: str, out: Path, meshes: Path, frames: int | None,
+def simulate_step(preset: str, out: Path, meshes: Path, frames: int | None,
               settings: DemoSettings, reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+    """Simulate ``preset`` into ``out`` with the defaults of ``fluorotrack simulate``."""
     from fluorotrack.simulate.trial import SimulationOptions, n_steps, with_overrides
 
     calibration = preset == "calibration"
@@ -168,7 +171,9 @@ def _simulate(preset: str, out: Path, meshes: Path, frames: int | None,
     return data, outputs
 
 
-def _calibrate(folder: Path, out: Path, reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+def calibrate_step(folder: Path, out: Path,
+                   reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+    """Calibrate from ``folder``; write the cameras the trials use (``cameras.demo.json``)."""
     pipeline = _pipeline("calibrate")
     run = pipeline.calibrate_folder(folder, out, reporter=reporter)
     summary = _as_printed(run.to_json())
@@ -249,7 +254,8 @@ def _camera_check(trial_toml: Path, calibrated_toml: Path) -> dict[str, float]:
     return out
 
 
-def _calibrated(trial_dir: Path, cameras_json: Path) -> tuple[dict[str, Any], list[Path]]:
+def calibrated_step(trial_dir: Path, cameras_json: Path) -> tuple[dict[str, Any], list[Path]]:
+    """Write ``trial.calibrated.toml``; measure it against the true cameras."""
     path = write_calibrated_trial(trial_dir / "trial.toml", cameras_json)
     return {"camera_difference_px": _camera_check(trial_dir / "trial.toml", path)}, [path]
 
@@ -285,8 +291,9 @@ def _frame_seconds(result: Path) -> dict[str, float]:
     return out
 
 
-def _register(trial: Path, initial: Path, out: Path,
+def register_step(trial: Path, initial: Path, out: Path,
               reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+    """Register every frame from the poses in ``initial`` (``register_trial``)."""
     pipeline = _pipeline("register")
     t0 = time.perf_counter()
     run = pipeline.register_trial(trial, out, pipeline.RegisterOptions(initial=initial),
@@ -298,7 +305,8 @@ def _register(trial: Path, initial: Path, out: Path,
     return data, [out / "poses.csv"]
 
 
-def _track(trial: Path, out: Path, reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+def track_step(trial: Path, out: Path, reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+    """Track the trial into ``out`` (:func:`~fluorotrack.pipeline.track.track_trial`)."""
     pipeline = _pipeline("track")
     t0 = time.perf_counter()
     run = pipeline.track_trial(trial, out, pipeline.TrackOptions(overwrite=True),
@@ -310,8 +318,9 @@ def _track(trial: Path, out: Path, reporter: Reporter) -> tuple[dict[str, Any], 
     return data, [out / "poses.csv"]
 
 
-def _evaluate(trial: Path, result: Path, table: int, unarticulated: list[str],
+def evaluate_step(trial: Path, result: Path, table: int, unarticulated: list[str],
               reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+    """Evaluate a result against truth with the paper's table ``table``."""
     pipeline = _pipeline("evaluate")
     options = pipeline.EvaluateOptions(unarticulated=tuple(unarticulated), paper_table=table)
     summary = _as_printed(pipeline.evaluate_result(trial, result, options,
@@ -321,8 +330,9 @@ def _evaluate(trial: Path, result: Path, table: int, unarticulated: list[str],
     return {k: summary.get(k) for k in keep if k in summary}, [result / "evaluation.md"]
 
 
-def _report(trial: Path, result: Path, out: Path, every: int,
+def report_step(trial: Path, result: Path, out: Path, every: int,
             reporter: Reporter) -> tuple[dict[str, Any], list[Path]]:
+    """Report a result into ``out``, overlaying every ``every``-th frame."""
     pipeline = _pipeline("report")
     run = pipeline.build_report(trial, result, out, pipeline.ReportOptions(overlay_every=every),
                                 reporter=reporter)
