@@ -71,7 +71,7 @@ def cameras_table(entries: Mapping[str, CameraEntry] | list[CameraEntry]) -> dic
 def dumps_cameras_toml(entries: Mapping[str, CameraEntry] | list[CameraEntry], *,
                        header: str = "") -> str:
     """Return cameras TOML text: ``header`` (comment lines, ``#`` added) then the tables."""
-    from fluorotrack.io.trial import dumps_toml
+    from fluorotrack.io.toml_text import dumps_toml
 
     comment = "".join(f"# {line}".rstrip() + "\n" for line in header.splitlines())
     text = comment + dumps_toml(cameras_table(entries))

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from fluorotrack.io._files import atomic_write_text
 from fluorotrack.io.images import FrameSource, open_frames
 from fluorotrack.io.meshes import MESH_SUFFIXES, load_bone_model
 from fluorotrack.io.poses import name_problem
+from fluorotrack.io.toml_text import dumps_toml
 from fluorotrack.models.bone import BoneModel
 
 #: Format string every trial.toml starts with.
@@ -596,36 +596,3 @@ def write_trial(folder: str | os.PathLike[str], spec: Mapping[str, Any]) -> Path
     atomic_write_text(path, text)
     load_trial(path)
     return path
-
-
-def dumps_toml(doc: Mapping[str, Any]) -> str:
-    """Serialise a TOML document with tomli_w, matrices written one row per line.
-
-    Parameters
-    ----------
-    doc : mapping
-        Plain TOML values (lists, not numpy arrays).
-
-    Returns
-    -------
-    str
-        TOML text that ``tomllib`` reads back to ``doc``.
-    """
-    import tomli_w
-
-    text = tomli_w.dumps(doc)
-    compact = _compact_arrays(text)
-    return compact if tomllib.loads(compact) == tomllib.loads(text) else text
-
-
-def _compact_arrays(text: str) -> str:
-    """Put each innermost array of a tomli_w dump on one line (matrices row by row)."""
-
-    def join(match: re.Match[str]) -> str:
-        items = [ln.strip().rstrip(",") for ln in match.group(1).splitlines() if ln.strip()]
-        return "[" + ", ".join(items) + "]"
-
-    return _INNER_ARRAY.sub(join, text)
-
-
-_INNER_ARRAY = re.compile(r"\[\n((?:[ \t]+[^\[\]\n\"']*,\n)+)[ \t]*\]")

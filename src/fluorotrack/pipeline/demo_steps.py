@@ -296,7 +296,8 @@ def register_step(trial: Path, initial: Path, out: Path,
     """Register every frame from the poses in ``initial`` (``register_trial``)."""
     pipeline = _pipeline("register")
     t0 = time.perf_counter()
-    run = pipeline.register_trial(trial, out, pipeline.RegisterOptions(initial=initial),
+    options = pipeline.RegisterOptions(initial=initial, overwrite=True)
+    run = pipeline.register_trial(trial, out, options,
                                   reporter=reporter)
     summary = _as_printed(run.to_json())
     wall = time.perf_counter() - t0
