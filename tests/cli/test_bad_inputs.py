@@ -284,7 +284,8 @@ def test_initial_pose_far_outside_both_views_is_never_ok(tmp_path, capsys):
     _edit_toml(trial, "[1.0, 0.0, 0.0, 1.0]", "[1.0, 0.0, 0.0, 1000000.0]")
     assert main(["register", str(trial), "-o", str(tmp_path / "run"), "--frames", "0"]) == 0
     record = json.loads((tmp_path / "run" / "frames.jsonl").read_text())
-    assert record["status"] == "flagged" and record["unmeasurable"] == ["ellipsoid"]
+    assert record["status"] == {"ellipsoid": "flagged"}  # fluorotrack-frame/2: per bone
+    assert record["unmeasurable"] == ["ellipsoid"]
     assert "outside every view" in record["problems"]["ellipsoid"][0]
     assert main(_track(trial, tmp_path / "t", "--json")) == 0
     summary = json.loads(capsys.readouterr().out)

@@ -9,6 +9,7 @@ Format ``fluorotrack-frame/2`` (the ``format`` key of every line)::
                       "penetration": {...}, "iterations": ..., "evaluations": ...,
                       "seconds": ..., "converged": ..., "message": ..., "stages": [...]},
      "poses": {"L1": [[...4x4...]], ...},     # register only (track's poses are poses.csv)
+     "problems": {...}, "unmeasurable": [...],  # register: geometry checks' verdicts
      ...}                                    # track's own keys: predictor, prediction,
                                              # reason, support, edge_pixels, landmarks,
                                              # first, seconds_total
@@ -32,6 +33,9 @@ from fluorotrack.errors import InputError
 FRAME_FORMAT = "fluorotrack-frame/2"
 
 _CORE = ("format", "frame", "status", "scores", "registration", "poses")
+#: Per-bone verdicts of the registration's geometry checks, kept at the top level (beside
+#: tracking's ``reason``) rather than under ``registration``.
+_VERDICTS = ("problems", "unmeasurable")
 
 
 @dataclass
@@ -64,15 +68,12 @@ class FrameRecord:
     @classmethod
     def from_result(cls, result: Any, **extra: Any) -> FrameRecord:
         """Return the record of a registration's ``FrameResult`` (``register``'s lines)."""
-        doc = result.to_json()
-        return cls(
-            frame=int(doc["frame"]),
-            status={bone: str(doc["status"]) for bone in doc["scores"]},
-            scores=dict(doc["scores"]),
-            registration={k: v for k, v in doc.items() if k not in _CORE},
-            poses=doc.get("poses"),
-            extra=dict(extra),
-        )
+        return cls.from_json(result.to_json()).with_extra(**extra)
+
+    def with_extra(self, **extra: Any) -> FrameRecord:
+        """Return this record with further top-level keys."""
+        self.extra.update(extra)
+        return self
 
     def to_json(self) -> dict[str, Any]:
         """Return the line's JSON object (keys in a fixed order, ``format`` first)."""
@@ -106,8 +107,9 @@ class FrameRecord:
                 frame=int(doc["frame"]),
                 status={b: status for b in bones},
                 scores=dict(doc.get("scores") or {}),
-                registration={k: v for k, v in doc.items() if k not in _CORE},
+                registration={k: v for k, v in doc.items() if k not in _CORE + _VERDICTS},
                 poses=doc.get("poses"),
+                extra={k: doc[k] for k in _VERDICTS if k in doc},
             )
         return cls(
             frame=int(doc["frame"]),
