@@ -179,12 +179,20 @@ def build_bone_model(
 def _code_hash() -> str:
     """Short hash of the sources that shape the demo meshes (so stale caches rebuild).
 
-    This module and every ``fluorotrack`` module it imports (volume reading, segmentation,
-    meshing, anatomical frames, mesh files), through :func:`fluorotrack.io._files.source_hash`.
+    The modules that read, segment and mesh the CT, compute the frames and write the files
+    (:func:`fluorotrack.io._files.source_hash`: with what they import, numba kernels
+    included) and this file itself, but not the modules this file imports only to report or
+    draw: the key changes with the meshes, not with every edit of the pipeline layer (the
+    test cache of the meshes is shared by every checkout of the machine).
     """
-    from fluorotrack.io._files import source_hash
+    import hashlib
 
-    return source_hash(__name__)
+    from fluorotrack.io._files import file_sha256, source_hash
+
+    shaping = source_hash("fluorotrack.models.volume", "fluorotrack.models.segmentation",
+                          "fluorotrack.models.meshing", "fluorotrack.models.anatomy",
+                          "fluorotrack.io.meshes")
+    return hashlib.sha256((shaping + file_sha256(__file__)).encode()).hexdigest()[:16]
 
 
 def _manifest_key(target_faces: int, fmt: str) -> dict[str, Any]:
