@@ -27,6 +27,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("tracking", "calibration", "evaluation", "simulate"),
     ("report",),
     ("pipeline",),
+    ("viewer",),
     ("cli",),
 )
 

@@ -92,3 +92,14 @@ def test_from_result_is_what_register_writes():
     assert doc["registration"]["evaluations"] == 40
     assert doc["poses"] == {"A": EYE}
     assert FrameRecord.from_json(doc).seconds == 0.5
+
+
+def test_register_lines_carry_the_per_bone_status():
+    # The registration's own form with per-bone verdicts: each bone keeps its status, a bone
+    # with geometry problems is flagged (what poses.csv says per row).
+    doc = {**REGISTER_V1, "status": "flagged", "bone_status": {"T11": "ok", "L1": "worse"},
+           "problems": {"T11": ["outside every view"]}, "unmeasurable": ["T11"]}
+    rec = FrameRecord.from_json(doc)
+    assert rec.status == {"T11": "flagged", "L1": "worse"}
+    assert rec.extra["problems"] == {"T11": ["outside every view"]}
+    assert "bone_status" in rec.registration

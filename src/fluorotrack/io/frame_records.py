@@ -101,11 +101,11 @@ class FrameRecord:
             raise InputError(f"{source}: unknown frame record format {fmt!r} "
                              f"(this version reads {FRAME_FORMAT})")
         status = doc.get("status")
-        if isinstance(status, str):  # version 1 of `register`: flat, one status per frame
+        if isinstance(status, str):  # a FrameResult's own form (register's version 1)
             bones = list(doc.get("poses") or doc.get("scores") or {})
             return cls(
                 frame=int(doc["frame"]),
-                status={b: status for b in bones},
+                status=_bone_statuses(doc, bones),
                 scores=dict(doc.get("scores") or {}),
                 registration={k: v for k, v in doc.items() if k not in _CORE + _VERDICTS},
                 poses=doc.get("poses"),
@@ -125,6 +125,21 @@ class FrameRecord:
         """Wall seconds of the frame: tracking's ``seconds_total``, else the registration's."""
         value = self.extra.get("seconds_total", self.registration.get("seconds"))
         return float(value) if isinstance(value, int | float) else None
+
+
+def _bone_statuses(doc: dict[str, Any], bones: list[str]) -> dict[str, str]:
+    """Status per bone of a flat registration record (``FrameResult.to_json``).
+
+    With ``bone_status`` (the registration's per-bone verdicts): ``flagged`` for a bone with
+    ``problems``, else its own status (``FrameResult.status_of``). Without it, as version 1
+    of ``register`` wrote: the frame's status for every bone.
+    """
+    if "bone_status" not in doc:
+        return {b: str(doc["status"]) for b in bones}
+    own = doc.get("bone_status") or {}
+    problems = doc.get("problems") or {}
+    fallback = "ok" if doc.get("converged", True) else "unconverged"
+    return {b: "flagged" if problems.get(b) else str(own.get(b, fallback)) for b in bones}
 
 
 def dumps_record(record: FrameRecord | dict[str, Any]) -> str:
