@@ -55,10 +55,6 @@ def run(args: argparse.Namespace) -> int:
         grid.add_row(bone, *(str(counts[s]) for s in ("ok", "low-score", "failed")),
                      *(str(used[p]) for p in ("template", "velocity", "previous")))
     console.print(grid)
-    stale = tracker.stale_lock
-    if stale:
-        info(f"[yellow]note:[/] took over the lock of a run that is gone (pid {stale.get('pid')}, "
-             f"since {stale.get('since')})")
     if summary.resumed:
         info(f"{summary.resumed} frame(s) were already complete (resumed)")
     timing = (f"{summary.seconds_per_frame:.2f} s per frame; "

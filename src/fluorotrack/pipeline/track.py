@@ -67,7 +67,8 @@ def track_trial(
         Output folder.
     options : TrackOptions, optional
     reporter : Reporter
-        Receives the notes and the progress of the frames.
+        Receives the notes (a start away from frame 0, a dead run's lock taken over) and the
+        progress of the frames.
 
     Returns
     -------
@@ -111,5 +112,10 @@ def track_trial(
     reporter.message(f"tracking {len(tracker.bones)} bone(s) through {len(order)} frame(s) of "
                      f"{trial.name} ({tracking.predictor} prediction) into {out_dir}")
     with reporter.progress("track", total=len(order)) as advance:
-        return tracker.run(out, order, resume=options.resume, overwrite=options.overwrite,
-                           initial=initial, on_frame=lambda rec: advance(1))
+        summary = tracker.run(out, order, resume=options.resume, overwrite=options.overwrite,
+                              initial=initial, on_frame=lambda rec: advance(1))
+    stale = tracker.stale_lock
+    if stale:
+        reporter.message(f"[yellow]note:[/] took over the lock of a run that is gone (pid "
+                         f"{stale.get('pid')}, since {stale.get('since')})")
+    return summary
