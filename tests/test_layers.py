@@ -24,7 +24,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("models",),
     ("io",),
     ("registration",),
-    ("tracking", "calibration", "evaluation", "simulate"),
+    ("tracking", "calibration", "evaluation", "simulate", "initialization"),
     ("report",),
     ("pipeline",),
     ("viewer",),
