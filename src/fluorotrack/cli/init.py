@@ -37,12 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from fluorotrack.cli._common import emit_json, info, progress
-    from fluorotrack.cli.register import parse_frames
+    from fluorotrack.io.frame_range import parse_frame_range
     from fluorotrack.io.trial import load_trial
     from fluorotrack.pipeline.initialize import init_options, initialize
 
     trial = load_trial(args.trial)
-    frames = parse_frames(args.frame, trial.n_frames)
+    frames = list(parse_frame_range(args.frame, trial.n_frames))
     overrides = {}
     if args.orientation_deg is not None:
         overrides["orientation_deg"] = args.orientation_deg
