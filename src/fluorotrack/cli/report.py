@@ -53,6 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument("--gif", action="store_true", help="also write an animated GIF")
     parser.add_argument(
+        "--overlay-crop", type=float, default=None, metavar="PX",
+        help="cut each overlay view to the bones plus PX pixels (large frames, small bones)",
+    )  # fmt: skip
+    parser.add_argument(
         "--overlay-every", type=_positive_int, default=1, metavar="N",
         help="draw the overlay of every N-th frame (default: every frame)",
     )  # fmt: skip
@@ -77,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     options = ReportOptions(
         joints=tuple(args.joint) if args.joint else None, zero_frame=args.zero_frame,
         lowpass_hz=args.lowpass, gif=args.gif, overlay_every=args.overlay_every,
+        overlay_crop_px=args.overlay_crop,
         truth=args.truth, unarticulated=tuple(args.unarticulated), paper_table=args.paper_table,
     )
     report = build_report(args.trial, args.result, args.output, options,

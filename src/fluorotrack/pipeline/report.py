@@ -36,6 +36,9 @@ class ReportOptions:
         Also an animated GIF of the overlays.
     overlay_every : int
         Overlay every N-th frame.
+    overlay_crop_px : float or None
+        Cut each overlay view to the bones plus this many pixels
+        (:func:`fluorotrack.report.overlays.crop_to_bones`); None: whole views.
     truth : Path or None
         Truth poses.csv (None: the trial's ``truth`` key when the file exists).
     unarticulated : tuple of str
@@ -49,6 +52,7 @@ class ReportOptions:
     lowpass_hz: float | None = None
     gif: bool = False
     overlay_every: int = 1
+    overlay_crop_px: float | None = None
     truth: Path | None = None
     unarticulated: tuple[str, ...] = ()
     paper_table: int | None = None
@@ -185,6 +189,7 @@ def _figures(out: Path, trial: Any, result: Any, bones: dict[str, Any], tracked:
             trial.read_frame,
             trial.cameras, {b: bones[b] for b in tracked}, result.poses,
             trapezoids=trapezoids, gif=options.gif, frame_rate=frame_rate, progress=advance,
+            crop_margin_px=options.overlay_crop_px,
         )  # fmt: skip
     figures["overlays"], figures["gif"] = list(overlays["png"].items()), overlays["gif"]
     figures["exports"] = export_all(out / "exports", result.rows, {b: bones[b] for b in tracked},

@@ -7,7 +7,9 @@ with each bone's occluding contour
 (:func:`fluorotrack.registration.contours.occluding_contour_segments`, chains shorter than
 the paper's 100 px at 2688 px width left out, as the registration does) drawn in the bone's
 colour (:data:`fluorotrack.report.plots.BONE_COLOURS`), the bone names and the camera names.
-Views are scaled down to at most ``max_view_px`` on their longer side.
+Views are scaled down to at most ``max_view_px`` on their longer side; with ``crop_margin_px``
+each view is first cut to the box of the posed bones' projections plus that margin (views with
+a trapezoid correction are not cut), for large frames where the bones fill a small part.
 """
 
 from __future__ import annotations
@@ -139,6 +141,7 @@ def overlay_frame(
     frame: int | None = None,
     max_view_px: int = 800,
     trapezoids: Mapping[str, np.ndarray | None] | None = None,
+    crop_margin_px: float | None = None,
 ) -> np.ndarray:
     """Return the overlay of one frame: all views side by side, RGB uint8.
 
@@ -158,6 +161,8 @@ def overlay_frame(
         Longest side of each view in the overlay.
     trapezoids : mapping of camera name to (3, 3) array or None, optional
         Raw-to-corrected homographies.
+    crop_margin_px : float, optional
+        Cut each view (without trapezoid) to the bones' projected box plus this margin.
 
     Returns
     -------
@@ -169,6 +174,8 @@ def overlay_frame(
     views = []
     for cam_name, camera in cameras.items():
         img = images[cam_name]
+        if crop_margin_px is not None and trapezoids.get(cam_name) is None:
+            img, camera = crop_to_bones(img, camera, bones, poses, crop_margin_px)
         scale = min(1.0, max_view_px / max(img.shape))
         title = cam_name if frame is None else f"{cam_name}  frame {frame}"
         views.append(
@@ -181,6 +188,54 @@ def overlay_frame(
         for v in views
     ]
     return cv2.cvtColor(np.hstack(padded)[:, :-4], cv2.COLOR_BGR2RGB)
+
+
+def crop_to_bones(
+    image: np.ndarray,
+    camera: Camera,
+    bones: Mapping[str, BoneModel],
+    poses: Mapping[str, np.ndarray],
+    margin_px: float,
+) -> tuple[np.ndarray, Camera]:
+    """Cut a view to the box of the posed bones' projected vertices plus a margin.
+
+    Parameters
+    ----------
+    image : (H, W) array
+        The frame.
+    camera : Camera
+        Its camera.
+    bones, poses
+        As in :func:`overlay_frame` (bones without a finite pose are ignored).
+    margin_px : float
+        Margin around the box, pixels.
+
+    Returns
+    -------
+    image : (h, w) array
+        The cut frame (the whole frame when no bone projects into it).
+    camera : Camera
+        The camera of the cut frame (``P`` shifted by the cut's corner).
+    """
+    points = [
+        np.asarray(tf)[:3, :3] @ bones[name].vertices.T + np.asarray(tf)[:3, 3:4]
+        for name, tf in poses.items()
+        if name in bones and np.all(np.isfinite(tf))
+    ]
+    if not points:
+        return image, camera
+    uv = camera.project(np.hstack(points).T)
+    uv = uv[np.all(np.isfinite(uv), axis=1)]
+    h, w = image.shape[:2]
+    if len(uv) == 0:
+        return image, camera
+    x0 = int(np.clip(np.floor(uv[:, 0].min() - margin_px), 0, w - 1))
+    y0 = int(np.clip(np.floor(uv[:, 1].min() - margin_px), 0, h - 1))
+    x1 = int(np.clip(np.ceil(uv[:, 0].max() + margin_px) + 1, x0 + 1, w))
+    y1 = int(np.clip(np.ceil(uv[:, 1].max() + margin_px) + 1, y0 + 1, h))
+    shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+    cut = Camera(name=camera.name, P=shift @ camera.P, width=x1 - x0, height=y1 - y0)
+    return image[y0:y1, x0:x1], cut
 
 
 def write_png(path: str | os.PathLike[str], rgb: np.ndarray) -> Path:
@@ -207,6 +262,7 @@ def write_overlays(
     gif_view_px: int = 360,
     frame_rate: float | None = None,
     progress: Callable[..., Any] | None = None,
+    crop_margin_px: float | None = None,
 ) -> dict[str, Any]:
     """Write ``overlay_NNNN.png`` for each frame, and optionally ``overlays.gif``.
 
@@ -230,6 +286,8 @@ def write_overlays(
         GIF playback rate (default 10 frames per second).
     progress : callable, optional
         Called once per frame.
+    crop_margin_px : float, optional
+        As in :func:`overlay_frame`.
 
     Returns
     -------
@@ -244,7 +302,8 @@ def write_overlays(
         images = read_images(k)
         frame_poses = {b: per[k] for b, per in poses.items() if k in per}
         rgb = overlay_frame(images, cameras, bones, frame_poses, frame=k,
-                            max_view_px=max_view_px, trapezoids=trapezoids)  # fmt: skip
+                            max_view_px=max_view_px, trapezoids=trapezoids,
+                            crop_margin_px=crop_margin_px)  # fmt: skip
         pngs[k] = write_png(out / f"overlay_{k:04d}.png", rgb)
         if gif:
             small = min(1.0, gif_view_px * len(cameras) / rgb.shape[1])
