@@ -118,6 +118,12 @@ def test_import_options_threshold_and_names(sample, tmp_path):
     options = AutoscoperImportOptions(bone_names={"bone": "radius"}, threshold_hu=1000.0)
     result = import_autoscoper(sample, tmp_path / "trial", options)
     assert result.bones[0].name == "radius" and result.bones[0].threshold == "HU >= 1000"
+    dark = import_autoscoper(sample, tmp_path / "dark",
+                             AutoscoperImportOptions(intensity="linear-dark"))
+    settings = load_trial(dark.trial).camera_settings
+    assert {s.intensity for s in settings.values()} == {"linear-dark"}
+    with pytest.raises(InputError, match="intensity"):
+        import_autoscoper(sample, tmp_path / "bad", AutoscoperImportOptions(intensity="dark"))
     with pytest.raises(InputError, match="no voxel at or above 2000 HU"):
         import_autoscoper(sample, tmp_path / "t2", AutoscoperImportOptions(threshold_hu=2000.0))
     with pytest.raises(InputError, match="no volume 'ulna'"):

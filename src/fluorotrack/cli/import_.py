@@ -4,6 +4,7 @@ Usage::
 
     fluorotrack import autoscoper TRIAL.cfg -o TRIAL_DIR [--bone-name rad=radius]
         [--volume rad --volume uln] [--threshold HU] [--intercept -1024] [--faces 8000]
+        [--intensity linear-dark]
 
 Writes ``TRIAL_DIR/trial.toml`` (cameras from the MayaCam files, the image folders, one bone
 per volume with its NIfTI volume and mesh) and ``TRIAL_DIR/autoscoper.json``; the work is
@@ -42,6 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       "has no MeshFile (default: the partial volume's non-zero voxels)")
     auto.add_argument("--intercept", type=float, default=None, metavar="HU",
                       help="HU = stored value + this (default -1024)")
+    auto.add_argument("--intensity", default=None, metavar="MODE",
+                      help="every camera's intensity for the drr similarity (log, linear, "
+                      "auto, or log-dark, log-bright, linear-dark, linear-bright)")
     auto.add_argument("--faces", type=int, default=8000, metavar="N",
                       help="faces per mesh made from a volume (default 8000)")
     auto.add_argument("--json", action="store_true",
@@ -76,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         intercept=DEFAULT_INTERCEPT if args.intercept is None else args.intercept,
         target_faces=args.faces,
         volumes=None if args.volume is None else tuple(args.volume),
+        intensity=args.intensity,
     )
     info(f"importing the Autoscoper trial {args.cfg} into {args.output}")
     result = import_autoscoper(args.cfg, args.output, options)

@@ -41,7 +41,8 @@ CAMERA_KEYS = (
     "images", "projection", "dlt", "mayacam", "trapezoid", "canny_low", "canny_high", "intensity",
 )  # fmt: skip
 #: Values of a camera's ``intensity`` (how the ``drr`` similarity reads its frames).
-INTENSITY_VALUES = ("log", "linear", "auto")
+INTENSITY_VALUES = ("log", "linear", "auto", "log-dark", "log-bright", "linear-dark",
+                    "linear-bright")
 #: The keys that give a camera's calibration (exactly one per camera).
 CALIBRATION_KEYS = ("projection", "dlt", "mayacam")
 #: Allowed keys of a ``[bones.NAME]`` table.

@@ -59,6 +59,10 @@ class AutoscoperImportOptions:
         Faces per mesh made from a volume.
     volumes : tuple of str, optional
         Import only these volumes (Autoscoper names, before renaming); default all.
+    intensity : str, optional
+        Written as every camera's ``intensity`` (how the ``drr`` similarity reads the
+        frames, e.g. ``"linear-dark"`` for radiographs in transmitted intensity with the bone
+        dark); default none (the registration's own choice).
     """
 
     bone_names: Mapping[str, str] = field(default_factory=dict)
@@ -66,6 +70,7 @@ class AutoscoperImportOptions:
     intercept: float = DEFAULT_INTERCEPT
     target_faces: int = 8000
     volumes: tuple[str, ...] | None = None
+    intensity: str | None = None
 
 
 @dataclass(frozen=True)
@@ -302,7 +307,7 @@ def import_autoscoper(
         copy = out / "calibration" / f"{name}{cam.suffix or '.txt'}"
         copy.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(cam, copy)
-        spec_cameras[name] = {"images": folder, "mayacam": copy}
+        spec_cameras[name] = {"images": folder, "mayacam": copy, "intensity": options.intensity}
 
     bones: list[ImportedBone] = []
     spec_bones: dict[str, Any] = {}

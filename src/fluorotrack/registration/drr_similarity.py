@@ -48,7 +48,10 @@ from fluorotrack.registration.drr_render import depth_projection, mesh_path_leng
 from fluorotrack.registration.similarity import _fixed_rois
 
 #: Intensity handling of a camera's frames.
-INTENSITY_MODES = ("log", "linear", "auto")
+INTENSITY_MODES = ("log", "linear", "auto", "log-dark", "log-bright", "linear-dark",
+                   "linear-bright")
+#: The candidate names; as a mode, each is used alone (the polarity is known).
+INTENSITY_CANDIDATES = ("log-dark", "log-bright", "linear-dark", "linear-bright")
 #: Measures of the ``drr`` similarity.
 DRR_MEASURES = ("gradient", "ncc")
 
@@ -67,7 +70,9 @@ def attenuation_candidates(image: np.ndarray, mode: str, *, full_scale: float) -
         frame is proportional to the transmitted intensity: ``"linear-dark"`` =
         ``-log(x / s)`` and ``"linear-bright"`` = ``-log((s - x) / s)`` (an inverted display,
         bone bright), ``s`` the full scale, values floored at ``s / 4096``. ``"auto"``: all
-        four.
+        four. A candidate's name (``"linear-dark"``, ...): that candidate alone, for frames
+        whose convention is known (the automatic choice compares correlations at the initial
+        poses, which a poor first pose can get wrong).
     full_scale : float
         ``s``: 255 for 8-bit, 65535 for 16-bit frames, the maximum for float frames.
 
@@ -75,6 +80,9 @@ def attenuation_candidates(image: np.ndarray, mode: str, *, full_scale: float) -
     -------
     list of (str, float32 array)
     """
+    if mode in INTENSITY_CANDIDATES:
+        all_four = attenuation_candidates(image, "auto", full_scale=full_scale)
+        return [c for c in all_four if c[0] == mode]
     x = np.asarray(image, dtype=np.float32)
     out: list[tuple[str, np.ndarray]] = []
     if mode in ("log", "auto"):

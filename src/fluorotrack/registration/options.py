@@ -22,7 +22,8 @@ from fluorotrack.imaging.edges import DEFAULT_CANNY, DEFAULT_SIGMA
 SIMILARITY_MODES = ("paper", "gaussian", "gradient", "pathlength", "drr")
 #: Intensity handling of raw frames in the ``"drr"`` mode (per camera, see
 #: :func:`~.drr_similarity.attenuation_candidates`).
-INTENSITY_MODES = ("log", "linear", "auto")
+INTENSITY_MODES = ("log", "linear", "auto", "log-dark", "log-bright", "linear-dark",
+                   "linear-bright")
 
 #: Settings of ``fluorotrack register`` when neither ``--similarity`` nor the trial's
 #: ``[registration]`` table chooses a similarity: the most accurate setting measured on
@@ -172,8 +173,9 @@ class RegistrationOptions:
         ``"drr"`` mode: weight of the paper's edge term (Eq. 1 on Canny edges, full
         resolution) added to the DRR term per camera (0: the DRR term alone).
     intensity : str
-        Intensity handling of cameras whose settings name none: ``"log"``, ``"linear"``
-        or ``"auto"`` (:func:`~.drr_similarity.attenuation_candidates`).
+        Intensity handling of cameras whose settings name none: ``"log"``, ``"linear"``,
+        ``"auto"`` or one candidate by name (``"linear-dark"``, ...;
+        :func:`~.drr_similarity.attenuation_candidates`).
     penalty_relative : bool
         The penalty tolerance of each pair is taken relative to its penetration depth in the
         CT arrangement (every bone at the identity pose, as the meshes were segmented):
