@@ -37,7 +37,7 @@ EXIT_BUG = 1
 #: Modules (in ``fluorotrack.cli``) of the commands shown by ``--help``, in tour order.
 COMMANDS: tuple[str, ...] = (
     "info", "convert", "import_", "mesh", "simulate", "calibrate", "init", "register", "track",
-    "evaluate", "report", "export", "view", "demo",
+    "evaluate", "report", "export", "view", "batch", "demo",
 )
 
 

@@ -100,6 +100,8 @@ class RegisterRun:
         One per registered frame, in order.
     options : RegistrationOptions
         The registration settings used.
+    initial : dict of int to dict of str to (4, 4) array
+        The initial poses of every frame and bone.
     """
 
     trial: Path
@@ -108,6 +110,7 @@ class RegisterRun:
     frames_jsonl: Path
     results: list[Any] = field(default_factory=list)
     options: Any = None
+    initial: dict[int, dict[str, np.ndarray]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """Return the summary ``fluorotrack register --json`` prints."""
@@ -126,6 +129,41 @@ class RegisterRun:
             "mean_objective": float(np.mean([r.objective for r in results])),
             "options": self.options.to_dict(),
         }
+
+
+def register_settings(trial_path: str | os.PathLike[str], options: RegisterOptions
+                      ) -> tuple[Any, list[int], Any]:
+    """Load a trial; return ``(trial, frames, RegistrationOptions)`` of a register run.
+
+    The cheap half of a run's set-up (no initial-pose search): :func:`register_trial` and
+    :mod:`fluorotrack.pipeline.batch`, which registers a trial in frame chunks, share it.
+    """
+    from fluorotrack.io.frame_range import parse_frame_range
+    from fluorotrack.io.trial import load_trial
+    from fluorotrack.registration.options import recommended_settings
+    from fluorotrack.registration.solve import RegistrationOptions
+    from fluorotrack.tracking.loop import registration_table
+
+    trial = load_trial(trial_path)
+    table = registration_table(trial, options.similarity,
+                               defaults=recommended_settings(trial))
+    if not options.use_penalty:
+        table["use_penalty"] = False
+    reg_options = RegistrationOptions.from_mapping(table,
+                                                   source=f"{trial.path}: [registration]")
+    return trial, list(parse_frame_range(options.frames, trial.n_frames)), reg_options
+
+
+def register_fingerprint(trial: Any, frames: list[int], reg_options: Any,
+                         initial: dict[int, dict[str, np.ndarray]]) -> dict[str, Any]:
+    """Return the ``run.json`` fingerprint of registering ``frames`` from ``initial``."""
+    from fluorotrack.io._files import source_hash
+    from fluorotrack.io.run_folder import trial_fingerprint
+
+    settings = {"frames": frames, "options": reg_options.to_dict(),
+                "initial": {f: initial[f] for f in frames}}
+    return trial_fingerprint(trial, settings,
+                             code=source_hash("fluorotrack.registration.solve"))
 
 
 def register_trial(
@@ -149,34 +187,20 @@ def register_trial(
     reporter : Reporter
         Receives a message and the progress of the frames.
     """
-    from fluorotrack.io._files import atomic_path, atomic_writer, source_hash
-    from fluorotrack.io.frame_range import parse_frame_range
+    from fluorotrack.io._files import atomic_path, atomic_writer
     from fluorotrack.io.frame_records import FrameRecord, dumps_record
     from fluorotrack.io.poses import PoseCsvAppender, PoseRow
-    from fluorotrack.io.run_folder import RunFolder, trial_fingerprint
-    from fluorotrack.io.trial import load_trial
-    from fluorotrack.registration.options import recommended_settings
-    from fluorotrack.registration.solve import RegistrationOptions, registrar_from_trial
-    from fluorotrack.tracking.loop import registration_table
+    from fluorotrack.io.run_folder import RunFolder
+    from fluorotrack.registration.solve import registrar_from_trial
 
     options = options or RegisterOptions()
-    trial = load_trial(trial_path)
-    table = registration_table(trial, options.similarity,
-                               defaults=recommended_settings(trial))
-    if not options.use_penalty:
-        table["use_penalty"] = False
-    reg_options = RegistrationOptions.from_mapping(table,
-                                                   source=f"{trial.path}: [registration]")
-    frames = list(parse_frame_range(options.frames, trial.n_frames))
+    trial, frames, reg_options = register_settings(trial_path, options)
     initial = initial_poses(trial, frames, options.initial, reporter=reporter)
     registrar = registrar_from_trial(trial, reg_options)
     out = Path(out_dir)
     run = RegisterRun(trial.path, out, out / "poses.csv", out / "frames.jsonl",
-                      options=reg_options)
-    settings = {"frames": frames, "options": reg_options.to_dict(),
-                "initial": {f: initial[f] for f in frames}}
-    fingerprint = trial_fingerprint(trial, settings,
-                                    code=source_hash("fluorotrack.registration.solve"))
+                      options=reg_options, initial=initial)
+    fingerprint = register_fingerprint(trial, frames, reg_options, initial)
     reporter.message(f"registering {len(frames)} frame(s) of {trial.name}: "
                      f"{', '.join(trial.bones)}")
     with (
