@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -41,13 +42,13 @@ def trials(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def single(trials: Path, tmp_path_factory) -> dict[str, bytes]:
-    """poses.csv of the single commands: track frames 0:2, register frames 0:3."""
+def single(trials: Path, tmp_path_factory) -> dict[str, Any]:
+    """poses.csv of the single commands (track frames 0:2, register frames 0:3), their folder."""
     out = tmp_path_factory.mktemp("batch-single")
     track_trial(trials / "a", out / "track", TrackOptions(frames="0:2"))
     register_trial(trials / "b", out / "register", RegisterOptions(frames="0:3"))
     return {"track": (out / "track" / "poses.csv").read_bytes(),
-            "register": (out / "register" / "poses.csv").read_bytes()}
+            "register": (out / "register" / "poses.csv").read_bytes(), "folder": out}
 
 
 def _manifest(path: Path, rows: list[str]) -> Path:
@@ -57,7 +58,7 @@ def _manifest(path: Path, rows: list[str]) -> Path:
 
 @pytest.mark.slow
 def test_two_workers_run_three_trials_the_broken_one_reports_its_error(
-        trials: Path, single: dict[str, bytes], tmp_path: Path) -> None:
+        trials: Path, single: dict[str, Any], tmp_path: Path) -> None:
     manifest = _manifest(trials / "three.csv",
                          ["a,track,0:2", "b,register,0:3", "broken,track,0:2"])
     out = tmp_path / "out"
@@ -90,7 +91,7 @@ def _dask(*args: str) -> list[str]:
 
 @pytest.mark.slow
 def test_killed_batch_resumes_skipping_finished_trials(
-        trials: Path, single: dict[str, bytes], tmp_path: Path,
+        trials: Path, single: dict[str, Any], tmp_path: Path,
         capsys: pytest.CaptureFixture[str]) -> None:
     manifest = _manifest(trials / "killed.csv", ["c,track,0:2"])
     out = tmp_path / "out"
@@ -132,7 +133,7 @@ def _free_port() -> int:
 
 @pytest.mark.slow
 def test_batch_on_a_separately_started_scheduler_and_worker(
-        trials: Path, single: dict[str, bytes], tmp_path: Path) -> None:
+        trials: Path, single: dict[str, Any], tmp_path: Path) -> None:
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     env = dict(os.environ, NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
@@ -150,11 +151,15 @@ def test_batch_on_a_separately_started_scheduler_and_worker(
 
         with Client(address, timeout="60s") as client:
             client.wait_for_workers(1, timeout=120)
-        manifest = _manifest(trials / "remote.csv", ["a,track,0:2", "b,register,0:3"])
+        manifest = trials / "remote.csv"
+        manifest.write_text("trial,command,frames,result,overlay_every\n"
+                            "a,track,0:2,,\nb,register,0:3,,\n"
+                            f"c,report,,{single['folder'] / 'track'},2\n")
         run = run_batch(manifest, tmp_path / "out", BatchOptions(scheduler=address))
         assert run.scheduler == address
         assert run.workers == 1
-        assert [o.status for o in run.outcomes] == ["done", "done"], run.outcomes
+        assert [o.status for o in run.outcomes] == ["done", "done", "done"], run.outcomes
+        assert (tmp_path / "out" / "c" / "index.html").is_file()
         assert (tmp_path / "out" / "a" / "poses.csv").read_bytes() == single["track"]
         assert (tmp_path / "out" / "b" / "poses.csv").read_bytes() == single["register"]
     finally:
