@@ -18,7 +18,7 @@ frames          track, register      ``A:B`` frame range (as ``--frames``)
 initial         track, register      a poses.csv of starting poses (``--initial``)
 reverse         track                ``true``/``false`` (``--reverse``)
 predictor       track                ``template``, ``velocity`` or ``previous``
-similarity      register             ``paper``, ``gaussian``, ``gradient``, ``pathlength``
+similarity      register             ``paper``, ``gaussian``, ``gradient``, ``pathlength``, ``drr``
 penalty         register             ``true``/``false`` (``false``: ``--no-penalty``)
 result          report (required)    the result folder or poses.csv to report
 truth           report               a truth poses.csv (``--truth``)
@@ -54,7 +54,7 @@ OPTION_COLUMNS: dict[str, tuple[str, ...]] = {
 
 _CHOICES = {
     "predictor": ("template", "velocity", "previous"),
-    "similarity": ("paper", "gaussian", "gradient", "pathlength"),
+    "similarity": ("paper", "gaussian", "gradient", "pathlength", "drr"),
 }
 _PATHS = ("initial", "result", "truth")
 _BOOLS = {"true": True, "yes": True, "1": True, "false": False, "no": False, "0": False}
