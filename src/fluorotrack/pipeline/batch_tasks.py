@@ -178,11 +178,34 @@ def _all_ok(status: Any) -> bool:
     return status == "ok"
 
 
+@contextmanager
+def _may_start_processes() -> Iterator[None]:
+    """Let a daemonic process (a Dask worker's) start child processes while the block runs.
+
+    The C3D export of a report writes from a fresh interpreter (``fluorotrack.io.c3d``), and
+    multiprocessing refuses children to daemonic processes, which Dask workers are by
+    default. The child is joined before the export returns, so none outlives the task.
+    """
+    import multiprocessing
+
+    process = multiprocessing.current_process()
+    daemonic = process.daemon
+    if daemonic:
+        process.daemon = False
+    try:
+        yield
+    finally:
+        if daemonic:
+            process.daemon = True
+
+
 def report_task(item: BatchItem, out: str) -> dict[str, Any]:
     """Write the report of one trial's result into ``out``."""
     from fluorotrack.pipeline.report import build_report
 
     start = time.perf_counter()
-    build_report(item.trial, item.result, out, item.options, reporter=EventReporter(item.name))
+    with _may_start_processes():
+        build_report(item.trial, item.result, out, item.options,
+                     reporter=EventReporter(item.name))
     return {"frames": None, "failed": None, "resumed": 0,
             "seconds": time.perf_counter() - start}
