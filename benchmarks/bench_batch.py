@@ -11,7 +11,7 @@ ellipsoid, two 80 x 64 views, three frames), each tracked whole:
 Figures: wall seconds and trials per hour of each, the ratio batch / sequential, and whether
 every trial's poses.csv is byte-identical between the two. On a machine whose cores other
 work shares the figures move with that load; compare the two sides of one run only.
-``--smoke``: 2 trials of 1 frame (its figures mean nothing).
+``--smoke``: 1 trial of 1 frame (its figures mean nothing).
 
 Run: ``python benchmarks/bench_batch.py [--smoke] [--trials N] [--workers N]`` (table on
 stderr, JSON on stdout) or ``python -m benchmarks batch``.
@@ -46,14 +46,14 @@ def _fluorotrack(*args: str) -> float:
 def main(argv: list[str] | None = None) -> dict:
     """Run the benchmark; return its figures."""
     parser = argparse.ArgumentParser(prog="bench_batch", description=__doc__)
-    parser.add_argument("--smoke", action="store_true", help="2 one-frame trials; meaningless")
+    parser.add_argument("--smoke", action="store_true", help="1 one-frame trial; meaningless")
     parser.add_argument("--trials", type=int, default=4, help="trials tracked by each side")
     parser.add_argument("--frames", default=None, metavar="A:B",
                         help="frames of each trial (default: all three)")
     parser.add_argument("--workers", type=int, default=None,
                         help="workers of the batch's local cluster (default: one per core)")
     args = parser.parse_args(argv)
-    n, frames = (2, "0:1") if args.smoke else (args.trials, args.frames)
+    n, frames = (1, "0:1") if args.smoke else (args.trials, args.frames)
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         root = Path(tmp)
         names = [f"trial{i:02d}" for i in range(n)]
