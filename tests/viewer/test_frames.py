@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from fluorotrack.imaging.edges import to_8bit
-from fluorotrack.viewer.frames import bone_region_window, encode_view, window_8bit
+from fluorotrack.report.overlays import bone_region_window
+from fluorotrack.viewer.frames import encode_view, window_8bit
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])

@@ -110,12 +110,29 @@ def _bone_window(
 ) -> tuple[float, float] | None:
     """Grey-level window of the region the bones cover (1st-99th percentile), if any."""
     segments = [c.reshape(-1, 2) for c in contours.values() if len(c)]
-    if not segments:
+    return bone_region_window(frame, np.concatenate(segments) if segments else None)
+
+
+def bone_region_window(frame: np.ndarray, uv: np.ndarray | None) -> tuple[float, float] | None:
+    """Return the 1st-99th percentile window of the box around projected bone points.
+
+    Parameters
+    ----------
+    frame : (H, W) array
+        A (trapezoid-corrected) frame.
+    uv : (N, 2) array or None
+        Projected bone points (vertices or contour points), pixels.
+
+    Returns
+    -------
+    (lo, hi) or None
+        None when the box is empty or flat (then each frame uses its own percentiles).
+    """
+    if uv is None or len(uv) == 0:
         return None
-    pts = np.concatenate(segments)
     height, width = frame.shape
-    lo = np.clip(np.floor(pts.min(axis=0)), 0, [width - 1, height - 1]).astype(int)
-    hi = np.clip(np.ceil(pts.max(axis=0)) + 1, 1, [width, height]).astype(int)
+    lo = np.clip(np.floor(uv.min(axis=0)), 0, [width - 1, height - 1]).astype(int)
+    hi = np.clip(np.ceil(uv.max(axis=0)) + 1, 1, [width, height]).astype(int)
     region = np.asarray(frame[lo[1] : hi[1], lo[0] : hi[0]], dtype=np.float64)
     region = region[np.isfinite(region)]
     if region.size < 16:

@@ -6,8 +6,8 @@ matches ``P`` and the contours drawn over it), windowed to 8 bits
 (:func:`fluorotrack.imaging.edges.to_8bit`) with one window per camera for the whole trial,
 so that scrubbing does not flicker (by default the 1st-99th percentile of the region the
 bones cover in the first frame, as the report's overlays do; see
-:func:`bone_region_window`), and encoded by OpenCV (JPEG, quality :data:`JPEG_QUALITY`;
-PNG on request).
+:func:`fluorotrack.report.overlays.bone_region_window`), and encoded by OpenCV (JPEG,
+quality :data:`JPEG_QUALITY`; PNG on request).
 
 Encoded images are kept in a least-recently-used cache bounded in bytes; after a frame is
 asked for, a background thread encodes the next frames in both directions
@@ -38,34 +38,6 @@ PREFETCH = 4
 CACHE_BYTES = 256 * 1024 * 1024
 
 FORMATS = ("jpeg", "png")
-
-
-def bone_region_window(frame: np.ndarray, uv: np.ndarray | None) -> tuple[float, float] | None:
-    """Return the 1st-99th percentile window of the box around projected bone points.
-
-    Parameters
-    ----------
-    frame : (H, W) array
-        A (trapezoid-corrected) frame.
-    uv : (N, 2) array or None
-        Projected bone vertices, pixels.
-
-    Returns
-    -------
-    (lo, hi) or None
-        None when the box is empty or flat (then each frame uses its own percentiles).
-    """
-    if uv is None or len(uv) == 0:
-        return None
-    height, width = frame.shape
-    lo = np.clip(np.floor(uv.min(axis=0)), 0, [width - 1, height - 1]).astype(int)
-    hi = np.clip(np.ceil(uv.max(axis=0)) + 1, 1, [width, height]).astype(int)
-    region = np.asarray(frame[lo[1] : hi[1], lo[0] : hi[0]], dtype=np.float64)
-    region = region[np.isfinite(region)]
-    if region.size < 16:
-        return None
-    low, high = np.percentile(region, (1.0, 99.0))
-    return (float(low), float(high)) if high > low else None
 
 
 @lru_cache(maxsize=16)

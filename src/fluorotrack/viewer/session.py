@@ -37,9 +37,10 @@ from fluorotrack.io.run_folder import OutputLock, prepare_output_folder
 from fluorotrack.io.trial import load_trial
 from fluorotrack.registration.contours import occluding_contour_segments
 from fluorotrack.report.kinematics import relative_kinematics
+from fluorotrack.report.overlays import bone_region_window
 from fluorotrack.report.plots import bone_colour
 from fluorotrack.viewer.compute import Computations
-from fluorotrack.viewer.frames import FrameCache, bone_region_window
+from fluorotrack.viewer.frames import FrameCache
 from fluorotrack.viewer.jobs import JobContext, JobRunner
 from fluorotrack.viewer.result import CORRECTED, EditableResult
 
