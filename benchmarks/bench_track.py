@@ -37,8 +37,9 @@ AXES = ("dx_mm", "dy_mm", "dz_mm", "theta_deg", "phi_deg", "psi_deg")
 
 def _trial(preset: str, binning: int, frames: int | None, seed: int, given: str | None) -> Path:
     from fluorotrack.data import cache_dir
+    from fluorotrack.pipeline.simulate import simulate_trial
     from fluorotrack.simulate.geometry import BiplaneGeometry
-    from fluorotrack.simulate.trial import SimulationOptions, simulate
+    from fluorotrack.simulate.trial import SimulationOptions
 
     if given:
         return Path(given)
@@ -48,7 +49,7 @@ def _trial(preset: str, binning: int, frames: int | None, seed: int, given: str 
               flush=True)
         opts = SimulationOptions(preset=preset, frames=frames, seed=seed, calibration=False,
                                  geometry=BiplaneGeometry(binning=binning))
-        simulate(folder, opts)
+        simulate_trial(folder, opts)
     return folder
 
 
