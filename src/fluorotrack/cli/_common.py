@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -23,6 +24,14 @@ from fluorotrack.pipeline.progress import Reporter
 
 #: Human-readable output: always stderr, so that ``--json`` keeps stdout clean.
 console = Console(stderr=True, highlight=False)
+
+
+def positive_int(text: str) -> int:
+    """Parse an integer of at least 1 (an argparse ``type``)."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError("must be at least 1")
+    return value
 
 
 def emit_json(obj: Any) -> None:

@@ -6,15 +6,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from fluorotrack.cli._common import positive_int
+
 NAME = "batch"
 HELP = "run many trials (track, register, report) from a manifest CSV as Dask tasks"
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError("must be at least 1")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,12 +21,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="address of a running Dask scheduler (tcp://host:8786); default: "
                         "a local cluster on this machine")
-    parser.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
                         help="worker processes of the local cluster (default: one per core, "
                         "at most one per task); numba threads per worker = cores // N")
     parser.add_argument("--resume", action="store_true",
                         help="continue the batch in OUT: skip finished trials, resume the others")
-    parser.add_argument("--chunk-frames", type=_positive_int, default=None, metavar="K",
+    parser.add_argument("--chunk-frames", type=positive_int, default=None, metavar="K",
                         help="frames per register task (default 4)")
 
 

@@ -6,7 +6,7 @@ import argparse
 import re
 from pathlib import Path
 
-from fluorotrack.cli._common import ConsoleReporter, emit_json, info
+from fluorotrack.cli._common import ConsoleReporter, emit_json, info, positive_int
 
 NAME = "report"
 HELP = "write joint angles, plots, contour overlays, exports and an index.html for a result"
@@ -22,13 +22,6 @@ def _joint(text: str) -> tuple[str, str, str]:
             f"joint name {name!r}: use letters, digits and _ . + - only (it names files)"
         )
     return name, moving, reference
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError("must be at least 1")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="cut each overlay view to the bones plus PX pixels (large frames, small bones)",
     )  # fmt: skip
     parser.add_argument(
-        "--overlay-every", type=_positive_int, default=1, metavar="N",
+        "--overlay-every", type=positive_int, default=1, metavar="N",
         help="draw the overlay of every N-th frame (default: every frame)",
     )  # fmt: skip
     parser.add_argument(
