@@ -168,3 +168,61 @@ def trilinear_query(values: np.ndarray, origin: np.ndarray, spacing: float,
         c1 = c01 * (1 - tj) + c11 * tj
         out[p] = c0 * (1 - tk) + c1 * tk
     return out
+
+
+@numba.njit(cache=True)
+def trilinear_gradient(values: np.ndarray, origin: np.ndarray, spacing: float,
+                       points: np.ndarray) -> np.ndarray:
+    """Gradient (1, per mm) of the trilinear interpolation of ``values`` at model points.
+
+    The derivative of :func:`trilinear_query` inside the grid box (the interpolant of the
+    cell holding the point, differentiated); points outside the box get the gradient of
+    the box distance (the outward direction to the box).
+    """
+    ni, nj, nk = values.shape
+    n = points.shape[0]
+    out = np.zeros((n, 3))
+    for p in range(n):
+        fi = (points[p, 0] - origin[0]) / spacing
+        fj = (points[p, 1] - origin[1]) / spacing
+        fk = (points[p, 2] - origin[2]) / spacing
+        if fi < 0.0 or fj < 0.0 or fk < 0.0 or fi > ni - 1 or fj > nj - 1 or fk > nk - 1:
+            di = min(fi, 0.0) + max(fi - (ni - 1), 0.0)
+            dj = min(fj, 0.0) + max(fj - (nj - 1), 0.0)
+            dk = min(fk, 0.0) + max(fk - (nk - 1), 0.0)
+            norm = math.sqrt(di * di + dj * dj + dk * dk)
+            if norm > 0.0:
+                out[p, 0] = di / norm
+                out[p, 1] = dj / norm
+                out[p, 2] = dk / norm
+            continue
+        i0 = min(int(fi), ni - 2)
+        j0 = min(int(fj), nj - 2)
+        k0 = min(int(fk), nk - 2)
+        ti = fi - i0
+        tj = fj - j0
+        tk = fk - k0
+        v000 = values[i0, j0, k0]
+        v100 = values[i0 + 1, j0, k0]
+        v010 = values[i0, j0 + 1, k0]
+        v110 = values[i0 + 1, j0 + 1, k0]
+        v001 = values[i0, j0, k0 + 1]
+        v101 = values[i0 + 1, j0, k0 + 1]
+        v011 = values[i0, j0 + 1, k0 + 1]
+        v111 = values[i0 + 1, j0 + 1, k0 + 1]
+        c00 = v000 * (1 - ti) + v100 * ti
+        c01 = v001 * (1 - ti) + v101 * ti
+        c10 = v010 * (1 - ti) + v110 * ti
+        c11 = v011 * (1 - ti) + v111 * ti
+        c0 = c00 * (1 - tj) + c10 * tj
+        c1 = c01 * (1 - tj) + c11 * tj
+        e00 = v100 - v000
+        e01 = v101 - v001
+        e10 = v110 - v010
+        e11 = v111 - v011
+        e0 = e00 * (1 - tj) + e10 * tj
+        e1 = e01 * (1 - tj) + e11 * tj
+        out[p, 0] = (e0 * (1 - tk) + e1 * tk) / spacing
+        out[p, 1] = ((c10 - c00) * (1 - tk) + (c11 - c01) * tk) / spacing
+        out[p, 2] = (c1 - c0) / spacing
+    return out

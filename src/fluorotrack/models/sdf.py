@@ -137,6 +137,24 @@ class SignedDistanceField:
             self.values, self.origin, self.spacing, pts, self.margin
         )
 
+    def gradient(self, points_model: np.ndarray) -> np.ndarray:
+        """Gradient of :meth:`query` at points given in the model frame (per mm).
+
+        Parameters
+        ----------
+        points_model : (N, 3) array of float
+            Points in model coordinates, mm.
+
+        Returns
+        -------
+        (N, 3) array of float
+            Inside the grid box the derivative of the trilinear interpolant of the cell
+            holding the point (on a cell face, that of the cell :meth:`query` uses);
+            outside it, the unit direction away from the box.
+        """
+        pts = np.ascontiguousarray(points_model, dtype=np.float64).reshape(-1, 3)
+        return _sdf_kernels.trilinear_gradient(self.values, self.origin, self.spacing, pts)
+
 
 def bone_sdf(bone: BoneModel, *, spacing: float = DEFAULT_BONE_SDF_SPACING) -> SignedDistanceField:
     """Return the bone's signed distance field, computed once and cached in ``bone.extra``.
