@@ -13,6 +13,7 @@ import pytest
 from fluorotrack.geometry.transforms import compose, params_to_transform
 from fluorotrack.imaging.edges import to_8bit_float
 from fluorotrack.models.sdf import SignedDistanceField
+from fluorotrack.registration.objective import Term, central_difference_gradient
 from fluorotrack.registration.pathlength_gradient import (
     PathLengthTerm,
     has_gradient,
@@ -30,17 +31,8 @@ def _centre(bone, tf):
 
 def central_differences(term, poses, bones, h):
     """Central-difference gradient of ``term.value`` (n_bones, 6), steps ``h`` (mm and rad)."""
-    grad = np.zeros((len(poses), 6))
-    for i, bone in enumerate(bones):
-        c = _centre(bone, poses[i])
-        for k in range(6):
-            step = np.zeros(6)
-            step[k] = h
-            plus, minus = list(poses), list(poses)
-            plus[i] = compose(params_to_transform(step, c), poses[i])
-            minus[i] = compose(params_to_transform(-step, c), poses[i])
-            grad[i, k] = (term.value(plus) - term.value(minus)) / (2.0 * h)
-    return grad
+    return central_difference_gradient(term, poses, [b.centroid for b in bones],
+                                       step_mm=h, step_rad=h)
 
 
 def assert_gradient_close(analytic, numeric, rel=1e-3):
@@ -91,6 +83,7 @@ def test_pathlength_term_value_is_the_similaritys_score(cameras, two_bones, atte
     sim = PathLengthSimilarity(attenuation, cameras, list(two_bones), initial, sigma=2.0,
                                measure=measure)
     term = PathLengthTerm(sim)
+    assert isinstance(term, Term)
     poses = [phantoms.perturb(tf, _centre(b, tf), rng, mm=1.0, deg=1.0)
              for tf, b in zip(initial, two_bones, strict=True)]
     expected = sum(sim.score(i, tf) for i, tf in enumerate(poses))
@@ -160,6 +153,7 @@ def overlapping(phantoms):
 def test_penalty_term_value_is_minus_the_weighted_depth(overlapping, phantoms):
     a, b, penalty = overlapping
     term = PenaltyTerm(penalty, [a, b], [(0, 1)], weight=2000.0)
+    assert isinstance(term, Term)
     rng = np.random.default_rng(2)
     poses = [phantoms.perturb(np.eye(4), bone.centroid, rng, 0.5, 1.0) for bone in (a, b)]
     depth = penalty.depth(a, poses[0], b, poses[1])
