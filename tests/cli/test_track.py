@@ -120,3 +120,18 @@ def test_no_template_and_initial_poses(trial_dir, uninterrupted, tmp_path, capsy
     assert main(["track", str(trial_dir), "-o", str(tmp_path / "x"), "--initial",
                  str(tmp_path / "poses.csv")]) == 2
     assert "no pose of E in frame 0" in capsys.readouterr().err
+
+
+def test_direction_both(trial_dir, uninterrupted, tmp_path, capsys):
+    full, _ = uninterrupted
+    code = main(["track", str(trial_dir), "-o", str(tmp_path), "--frames", "3:6",
+                 "--direction", "both", "--initial", str(full / "poses.csv"),
+                 "--no-template", "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["frames"] == 3 and summary["failed_frames"]["E"] == []
+    assert set(summary) >= {"flagged_frames", "recovered_frames"}
+    rows = read_poses_csv(tmp_path / "poses.csv")
+    assert [r.frame for r in rows] == [3, 4, 5]
+    assert {r.extra["direction"] for r in rows} <= {"forward", "backward"}
+    assert json.loads((tmp_path / "directions.json").read_text())["frames"] == [3, 6]

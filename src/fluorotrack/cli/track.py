@@ -18,7 +18,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="frame range, B excluded, negative from the end (-3: is the last "
                         "three; default: all frames)")
     parser.add_argument("--reverse", action="store_true",
-                        help="track backwards, from the last frame of the range to the first")
+                        help="track backwards, from the last frame of the range to the first "
+                        "(= --direction backward)")
+    parser.add_argument("--direction", choices=("forward", "backward", "both"),
+                        default="forward",
+                        help="forward (default), backward, or both: two runs (OUTPUT/forward, "
+                        "OUTPUT/backward) compared per frame, the better pose kept in "
+                        "OUTPUT/poses.csv, their disagreement in OUTPUT/directions.json")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in OUTPUT after its last complete frame")
     parser.add_argument("--overwrite", action="store_true",
@@ -45,15 +51,17 @@ def run(args: argparse.Namespace) -> int:
     options = TrackOptions(
         frames=args.frames, reverse=args.reverse, resume=args.resume, overwrite=args.overwrite,
         predictor="velocity" if args.no_template else args.predictor, initial=args.initial,
+        direction=args.direction,
     )
     summary = track_trial(args.trial, args.output, options, reporter=ConsoleReporter())
     grid = Table(title="tracking", show_edge=False)
-    for col in ("bone", "ok", "low-score", "failed", "template", "velocity", "previous"):
+    for col in ("bone", "ok", "low-score", "failed", "template", "velocity", "previous",
+                "recovered"):
         grid.add_column(col, justify="left" if col == "bone" else "right")
     for bone, counts in summary.status_counts.items():
         used = summary.predictor_counts[bone]
         grid.add_row(bone, *(str(counts[s]) for s in ("ok", "low-score", "failed")),
-                     *(str(used[p]) for p in ("template", "velocity", "previous")))
+                     *(str(used[p]) for p in ("template", "velocity", "previous", "recovered")))
     console.print(grid)
     if summary.resumed:
         info(f"{summary.resumed} frame(s) were already complete (resumed)")

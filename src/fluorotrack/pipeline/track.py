@@ -20,7 +20,7 @@ class TrackOptions:
     frames : str or None
         A ``--frames`` range (:func:`fluorotrack.io.frame_range.parse_frame_range`); None: all.
     reverse : bool
-        Track from the last frame of the range to the first.
+        Track from the last frame of the range to the first (``direction="backward"``).
     resume : bool
         Continue the run in the output folder after its last complete frame.
     overwrite : bool
@@ -29,6 +29,9 @@ class TrackOptions:
         ``template``, ``velocity`` or ``previous``; None: the trial's ``[tracking]`` table.
     initial : Path or None
         A poses.csv giving the first tracked frame's starting poses.
+    direction : str
+        ``forward``, ``backward`` or ``both`` (:mod:`fluorotrack.tracking.directions`: two
+        runs, compared and merged per frame).
     """
 
     frames: str | None = None
@@ -37,6 +40,7 @@ class TrackOptions:
     overwrite: bool = False
     predictor: str | None = None
     initial: Path | None = None
+    direction: str = "forward"
 
 
 def initial_from(path: Path, frame: int, bones: list[str]) -> dict[str, Any]:
@@ -85,9 +89,38 @@ def track_trial(
     tracking = TrackingOptions.from_mapping(table, source=f"{trial.path}: [tracking]")
     if options.predictor is not None:
         tracking = replace(tracking, predictor=options.predictor)
+    from fluorotrack.tracking.directions import DIRECTIONS, track_both
+
+    if options.direction not in DIRECTIONS:
+        raise InputError(f"--direction: {options.direction!r} is not one of "
+                         f"{', '.join(DIRECTIONS)}")
+    both = options.direction == "both"
     start, stop = parse_frames(options.frames, trial.n_frames)
-    order = frame_order(start, stop, reverse=options.reverse)
+    order = frame_order(start, stop,
+                        reverse=options.reverse or options.direction == "backward")
     tracker = Tracker(trial, options=tracking)
+    initial = _starting_poses(trial, tracker, options, out, order, reporter)
+    reporter.message(f"tracking {len(tracker.bones)} bone(s) through {len(order)} frame(s) of "
+                     f"{trial.name} ({tracking.predictor} prediction) into {out_dir}")
+    with reporter.progress("track", total=len(order) * (2 if both else 1)) as advance:
+        if both:
+            summary = track_both(tracker, out, start, stop, resume=options.resume,
+                                 overwrite=options.overwrite, initial=initial,
+                                 on_frame=lambda rec: advance(1))
+        else:
+            summary = tracker.run(out, order, resume=options.resume,
+                                  overwrite=options.overwrite, initial=initial,
+                                  on_frame=lambda rec: advance(1))
+    stale = tracker.stale_lock
+    if stale:
+        reporter.message(f"[yellow]note:[/] took over the lock of a run that is gone (pid "
+                         f"{stale.get('pid')}, since {stale.get('since')})")
+    return summary
+
+
+def _starting_poses(trial: Any, tracker: Any, options: TrackOptions, out: Path,
+                    order: list[int], reporter: Reporter) -> dict[str, Any] | None:
+    """Return the first tracked frame's starting poses (None: the trial's ``initial_pose``)."""
     initial = None
     missing = [n for n, s in trial.bones.items() if s.initial_pose is None]
     if options.initial is not None:
@@ -109,13 +142,4 @@ def track_trial(
         reporter.message(f"[yellow]note:[/] starting at frame {order[0]} from the trial's "
                          "initial_pose (given for frame 0); use --initial POSES_CSV to start "
                          "from tracked poses")
-    reporter.message(f"tracking {len(tracker.bones)} bone(s) through {len(order)} frame(s) of "
-                     f"{trial.name} ({tracking.predictor} prediction) into {out_dir}")
-    with reporter.progress("track", total=len(order)) as advance:
-        summary = tracker.run(out, order, resume=options.resume, overwrite=options.overwrite,
-                              initial=initial, on_frame=lambda rec: advance(1))
-    stale = tracker.stale_lock
-    if stale:
-        reporter.message(f"[yellow]note:[/] took over the lock of a run that is gone (pid "
-                         f"{stale.get('pid')}, since {stale.get('since')})")
-    return summary
+    return initial

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +60,6 @@ from fluorotrack.registration.solve import (
 from fluorotrack.tracking.landmarks import select_landmarks_for_bones
 from fluorotrack.tracking.options import (
     MAX_SEARCH_SCALE,
-    PREDICTOR_LABELS,
     PREDICTORS,
     TrackingOptions,
     frame_order,
@@ -72,72 +71,41 @@ from fluorotrack.tracking.predict import (
     constant_velocity,
     predict_by_templates,
 )
+from fluorotrack.tracking.recovery import TrackedFrame, frame_objective, recover_frame
 from fluorotrack.tracking.status import (
     FAILED,
     LOW_SCORE,
     OK,
-    STATUSES,
     BoneStatus,
     classify,
     contour_support,
+    min_edge_pixels_for,
     pose_jump,
 )
+from fluorotrack.tracking.summary import PREDICTOR_LABELS, TrackSummary, summarise
 
 __all__ = ["PREDICTORS", "PREDICTOR_LABELS", "Tracker", "TrackingOptions", "TrackSummary",
            "frame_order", "parse_frames", "registration_table", "track_trial"]
 
 
+#: Good frames (frame, pose) kept per bone: the predictors use the last two or three, the
+#: recovery's neighbour hypothesis a neighbour's pose in a bone's last good frame.
+KEEP_GOOD = 2 * MAX_SEARCH_SCALE
+
+
 @dataclass
 class _BoneState:
-    good: list[tuple[int, np.ndarray]] = field(default_factory=list)  # last two good frames
+    good: list[tuple[int, np.ndarray]] = field(default_factory=list)  # last good frames
     history: list[float] = field(default_factory=list)
     support: list[float] = field(default_factory=list)
     landmarks: np.ndarray | None = None
 
     def add_good(self, frame: int, tf: np.ndarray, score: float,
                  support: float | None = None, *, reference: bool = True) -> None:
-        self.good = [*self.good[-1:], (frame, tf)]
+        self.good = [*self.good[-(KEEP_GOOD - 1):], (frame, tf)]
         if reference:  # only ``ok`` frames make the reference of the ratio rules
             self.history.append(float(score))
             self.support.append(float("nan") if support is None else float(support))
-
-
-@dataclass
-class TrackSummary:
-    """What a run did, for the ``--json`` summary.
-
-    Attributes
-    ----------
-    frames : int
-        Frames in the run.
-    done : int
-        Frames finished (resumed ones included).
-    resumed : int
-        Frames already complete when the run started.
-    status_counts : dict
-        Per bone, ``{status: count}``.
-    predictor_counts : dict
-        Per bone, ``{predictor: count}``.
-    failed_frames : dict
-        Per bone, frames whose status is ``failed``.
-    seconds_per_frame : float
-        Mean wall time per frame computed in this run (NaN when none was).
-    output : str
-        The output folder.
-    """
-
-    frames: int
-    done: int
-    resumed: int
-    status_counts: dict[str, dict[str, int]]
-    predictor_counts: dict[str, dict[str, int]]
-    failed_frames: dict[str, list[int]]
-    seconds_per_frame: float
-    output: str
-
-    def to_json(self) -> dict[str, Any]:
-        """Plain-JSON form."""
-        return asdict(self)
 
 
 def _finite_or_none(value: Any) -> float | None:
@@ -326,7 +294,9 @@ class Tracker:
                 records.append(rec)
                 if on_frame is not None:
                     on_frame(rec)
-        return self._summary(order, records, resumed, seconds, out_dir)
+            summary = self._summary(order, records, resumed, seconds, out_dir)
+            out.write_outcome(summary.outcome())
+        return summary
 
     def _replay(self, state: dict[str, _BoneState], rec: dict[str, Any],
                 poses: Mapping[tuple[int, str], np.ndarray]) -> None:
@@ -349,8 +319,8 @@ class Tracker:
             return start, "initial", {}, None
         f_last, tf_last = st.good[-1]
         centre = self.bones[name].centroid
-        if len(st.good) == 2:
-            f_before, tf_before = st.good[0]
+        if len(st.good) >= 2:
+            f_before, tf_before = st.good[-2]
             guess = constant_velocity(tf_before, f_before, tf_last, f_last, k, centre)
             fallback = "velocity"
         else:
@@ -393,17 +363,8 @@ class Tracker:
         fallback = {n: alternative[n][0] if n in alternative else predicted[n] for n in names}
         res_t = self.registrar.register(prepared, predicted, frame=k)
         res_f = self.registrar.register(prepared, fallback, frame=k)
-        sim = self.registrar.similarity(prepared, [fallback[n] for n in names])
-        opt = self.registrar.options
-        mu = opt.mu if opt.use_penalty else 0.0
-        tolerance = float(opt.penalty_tolerance_mm)
-
-        def objective(res: FrameResult) -> float:
-            total = sum(float(sim.score(i, _as_pose(res.poses[n]))) for i, n in enumerate(names))
-            excess = sum(max(0.0, float(v) - tolerance) for v in res.penetration.values())
-            return total - 2.0 * mu * excess
-
-        obj_t, obj_f = objective(res_t), objective(res_f)
+        obj_t = frame_objective(self.registrar, prepared, fallback, res_t)
+        obj_f = frame_objective(self.registrar, prepared, fallback, res_f)
         for name in alternative:
             info[name]["objective_template"] = obj_t
             info[name]["objective_" + alternative[name][1]] = obj_f
@@ -433,38 +394,19 @@ class Tracker:
             self._register_best(prepared, k, predicted, predictor, pred_info, alternative)
             if alternative else self.registrar.register(prepared, predicted, frame=k)
         )
-        status, reason, rows, support = {}, {}, [], {}
-        new_landmarks: dict[str, list[list[float]]] = {}
-        for name, st in state.items():
-            tf = _as_pose(result.poses[name]) if name in result.poses else None
-            score = _finite_or_none(result.scores.get(name))
-            score = float("nan") if score is None else score
-            if tf is not None and np.all(np.isfinite(tf)):
-                support[name] = float(np.mean([
-                    contour_support(self.bones[name], tf, cam, prepared.edges[c],
-                                    tolerance_px=self.options.status.support_px)
-                    for c, cam in self.cameras.items()]))
-            verdict = classify(
-                score, tf, centre_model=self.bones[name].centroid, history=st.history,
-                last_good=(st.good[-1][1], st.good[-1][0]) if st.good else None,
-                frame=k, edge_pixels=list(edge_pixels.values()), rules=self.options.status,
-                image_widths=[prepared.edges[c].shape[1] for c in edge_pixels],
-                predicted=predicted[name] if predictor[name] != "initial" else None,
-                support=support.get(name), support_history=st.support,
-                penetration=_penetration_of(name, result.penetration),
+        frame = TrackedFrame(k, prepared, edge_pixels, predicted, predictor, result)
+        verdicts = self.classify_frame(frame, state)
+        recovery: dict[str, dict[str, Any]] = {}
+        if self.options.recovery != "off" and self._has_edges(frame):
+            verdicts = recover_frame(
+                self.registrar, frame, {n: st.good for n, st in state.items()}, verdicts,
+                recovery, classify_frame=lambda f: self.classify_frame(f, state),
+                statuses=(FAILED,) if self.options.recovery == "failed" else (FAILED, LOW_SCORE),
             )
-            flags = result.problems.get(name)  # geometry sanity (registration.sanity)
-            if flags and verdict.status != FAILED:
-                verdict = BoneStatus(FAILED if name in result.unmeasurable else LOW_SCORE,
-                                     "; ".join(flags))
-            status[name] = verdict.status
-            if verdict.reason:
-                reason[name] = verdict.reason
-            if verdict.status == FAILED:
-                continue
-            assert tf is not None
-            rows.append(PoseRow(k, name, tf, {"score": score, "status": verdict.status,
-                                              "predictor": predictor[name]}))
+        rows = [PoseRow(k, name, tf, {"score": score, "status": verdict.status,
+                                      "predictor": frame.predictor[name]})
+                for name, (verdict, tf, score) in verdicts.items() if verdict.status != FAILED]
+        rec = self._record(frame, verdicts, pred_info, recovery)
         # Landmarks are chosen in a bone's first good frame, at the registered poses.
         good_now = {r.bone: r.tf_world_bone for r in rows}
         pick = [n for n, st in state.items() if st.landmarks is None and n in good_now]
@@ -473,21 +415,7 @@ class Tracker:
                 self.bones, good_now, self.cameras, images_k, self.template_px, names=pick,
                 n_landmarks=self.options.n_landmarks,
             )
-            new_landmarks = {n: lm.tolist() for n, lm in chosen.items()}
-        rec: dict[str, Any] = {
-            "frame": int(k),
-            "status": status,
-            "scores": {n: _finite_or_none(result.scores.get(n)) for n in state},
-            "predictor": predictor,
-            "prediction": {n: v for n, v in pred_info.items() if v},
-            "reason": reason,
-            "support": {n: _finite_or_none(v) for n, v in support.items()},
-            "edge_pixels": edge_pixels,
-            "registration": {key: v for key, v in result.to_json().items()
-                             if key not in ("frame", "poses", "scores", "status")},
-        }
-        if new_landmarks:
-            rec["landmarks"] = new_landmarks
+            rec["landmarks"] = {n: lm.tolist() for n, lm in chosen.items()}
         if is_first:
             rec["first"] = True
         self._replay(state, rec, {(k, r.bone): r.tf_world_bone for r in rows})
@@ -495,24 +423,72 @@ class Tracker:
         self._keep_images(keep)
         return rows, rec
 
+    def _record(self, frame: TrackedFrame, verdicts: Mapping[str, tuple[BoneStatus, Any, float]],
+                pred_info: Mapping[str, dict[str, Any]],
+                recovery: Mapping[str, dict[str, Any]]) -> dict[str, Any]:
+        """Return the frame's ``frames.jsonl`` record (without landmarks and ``first``)."""
+        result = frame.result
+        rec: dict[str, Any] = {
+            "frame": int(frame.k),
+            "status": {n: v[0].status for n, v in verdicts.items()},
+            "scores": {n: _finite_or_none(result.scores.get(n)) for n in verdicts},
+            "predictor": dict(frame.predictor),
+            "prediction": {n: v for n, v in pred_info.items() if v},
+            "reason": {n: v[0].reason for n, v in verdicts.items() if v[0].reason},
+            "support": {n: _finite_or_none(v) for n, v in frame.support.items()},
+            "edge_pixels": frame.edge_pixels,
+            "registration": {key: v for key, v in result.to_json().items()
+                             if key not in ("frame", "poses", "scores", "status")},
+        }
+        if recovery:
+            rec["recovery"] = dict(recovery)
+        return rec
+
+    def _has_edges(self, frame: TrackedFrame) -> bool:
+        """Whether every view of the frame passes status rule 1 (edges to register on)."""
+        least = self.options.status.min_edge_pixels
+        return all(count >= min_edge_pixels_for(least, frame.prepared.edges[c].shape[1])
+                   for c, count in frame.edge_pixels.items())
+
+    def classify_frame(self, frame: TrackedFrame, state: Mapping[str, _BoneState]
+                        ) -> dict[str, tuple[BoneStatus, np.ndarray | None, float]]:
+        """Apply the status rules to every bone of a registered frame.
+
+        Returns ``{bone: (status, pose or None, score)}``; fills ``frame.support``.
+        """
+        result, prepared = frame.result, frame.prepared
+        frame.support = {}
+        out = {}
+        for name, st in state.items():
+            tf = _as_pose(result.poses[name]) if name in result.poses else None
+            score = _finite_or_none(result.scores.get(name))
+            score = float("nan") if score is None else score
+            if tf is not None and np.all(np.isfinite(tf)):
+                frame.support[name] = float(np.mean([
+                    contour_support(self.bones[name], tf, cam, prepared.edges[c],
+                                    tolerance_px=self.options.status.support_px)
+                    for c, cam in self.cameras.items()]))
+            verdict = classify(
+                score, tf, centre_model=self.bones[name].centroid, history=st.history,
+                last_good=(st.good[-1][1], st.good[-1][0]) if st.good else None,
+                frame=frame.k, edge_pixels=list(frame.edge_pixels.values()),
+                rules=self.options.status,
+                image_widths=[prepared.edges[c].shape[1] for c in frame.edge_pixels],
+                predicted=(frame.predicted[name] if frame.predictor[name] != "initial"
+                           else None),
+                support=frame.support.get(name), support_history=st.support,
+                penetration=_penetration_of(name, result.penetration),
+            )
+            flags = result.problems.get(name)  # geometry sanity (registration.sanity)
+            if flags and verdict.status != FAILED:
+                verdict = BoneStatus(FAILED if name in result.unmeasurable else LOW_SCORE,
+                                     "; ".join(flags))
+            out[name] = (verdict, tf, score)
+        return out
+
     def _summary(self, order: Sequence[int], records: Sequence[dict[str, Any]], resumed: int,
                  seconds: Sequence[float], out_dir: str | Path) -> TrackSummary:
-        status_counts = {n: dict.fromkeys(STATUSES, 0) for n in self.bones}
-        predictor_counts = {n: dict.fromkeys(PREDICTOR_LABELS, 0) for n in self.bones}
-        failed: dict[str, list[int]] = {n: [] for n in self.bones}
-        for rec in records:
-            for n, s in rec["status"].items():
-                status_counts[n][s] += 1
-                predictor_counts[n][rec["predictor"][n]] += 1
-                if s == FAILED:
-                    failed[n].append(int(rec["frame"]))
-        return TrackSummary(
-            frames=len(order), done=len(records), resumed=resumed,
-            status_counts=status_counts, predictor_counts=predictor_counts,
-            failed_frames=failed,
-            seconds_per_frame=float(np.mean(seconds)) if seconds else float("nan"),
-            output=str(out_dir),
-        )
+        return summarise(list(self.bones), len(order), records, resumed, seconds, str(out_dir))
 
 
 def track_trial(

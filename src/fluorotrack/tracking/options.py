@@ -22,8 +22,9 @@ PREDICTORS = ("template", "velocity", "previous")
 #: Across failed frames the template search window grows with the gap, up to this factor.
 MAX_SEARCH_SCALE = 4
 
-#: Predictor names that appear per frame and bone in the output.
-PREDICTOR_LABELS = ("initial", "template", "velocity", "previous")
+#: ``[tracking] recovery`` choices: re-find ``flagged`` bones (failed or low-score), only
+#: ``failed`` ones, or none (``off``): :mod:`fluorotrack.tracking.recovery`.
+RECOVERY_MODES = ("flagged", "failed", "off")
 
 
 @dataclass(frozen=True)
@@ -45,14 +46,21 @@ class TrackingOptions:
     status : StatusRules
         Status thresholds (keys ``low_ratio``, ``fail_ratio``, ``min_score``,
         ``max_translation_mm``, ``max_rotation_deg``, ``min_edge_pixels``).
+    recovery : str
+        Which flagged bones are registered again from the recovery hypotheses:
+        :data:`RECOVERY_MODES`.
     """
 
     predictor: str = "template"
     n_landmarks: int = 8
     template: TemplateOptions = field(default_factory=TemplateOptions)
     status: StatusRules = field(default_factory=StatusRules)
+    recovery: str = "flagged"
 
     def __post_init__(self) -> None:
+        if self.recovery not in RECOVERY_MODES:
+            raise InputError(f"[tracking] recovery: {self.recovery!r} is not one of "
+                             f"{', '.join(RECOVERY_MODES)}")
         if self.predictor not in PREDICTORS:
             raise InputError(
                 f"[tracking] predictor: {self.predictor!r} is not one of {', '.join(PREDICTORS)}"
@@ -78,7 +86,7 @@ class TrackingOptions:
         TrackingOptions
         """
         table = dict(table or {})
-        own = {"predictor", "n_landmarks"}
+        own = {"predictor", "n_landmarks", "recovery"}
         tpl_keys = {f.name for f in fields(TemplateOptions)}
         status_keys = {f.name for f in fields(StatusRules)}
         unknown = sorted(set(table) - own - tpl_keys - status_keys)
@@ -95,7 +103,7 @@ class TrackingOptions:
     def to_dict(self) -> dict[str, Any]:
         """Flat plain-dict form (the keys of :meth:`from_mapping`)."""
         return {"predictor": self.predictor, "n_landmarks": self.n_landmarks,
-                **asdict(self.template), **asdict(self.status)}
+                "recovery": self.recovery, **asdict(self.template), **asdict(self.status)}
 
 
 def registration_table(trial: Any, similarity: str | None = None, *,

@@ -3,8 +3,10 @@
 Layout of the output folder ``OUT``:
 
 ``track.json``
-    The run's settings (trial, frame order, predictor, options), written once at the start.
-    A resumed run must have the same settings.
+    The run's settings (trial, frame order, predictor, options), written at the start.
+    A resumed run must have the same settings. When the run ends, its ``outcome`` is added:
+    per bone, the frames ``flagged`` by the status rules, ``recovered`` and left ``failed``
+    (:meth:`TrackOutput.write_outcome`; not compared on resume).
 ``poses.csv``
     One row per frame and tracked bone (:mod:`fluorotrack.io.poses`), extra columns
     ``score``, ``status``, ``predictor``. A bone whose status is ``failed`` has no row.
@@ -46,6 +48,9 @@ from fluorotrack.io.poses import (
     write_poses_csv,
 )
 from fluorotrack.io.run_folder import OutputLock, RunFolder
+
+#: Key of ``track.json`` that the end of a run adds (not a setting).
+OUTCOME_KEY = "outcome"
 
 #: Format tag of ``track.json``.
 TRACK_FORMAT = "fluorotrack-track/1"
@@ -169,6 +174,7 @@ class TrackOutput:
             saved = json.loads(self.settings_path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
             raise InputError(f"{self.settings_path}: unreadable ({exc})") from None
+        saved.pop(OUTCOME_KEY, None)
         if saved != settings:
             keys = sorted(k for k in set(saved) | set(settings) if saved.get(k) != settings.get(k))
             raise InputError(
@@ -214,6 +220,11 @@ class TrackOutput:
         self._frames.write(dumps_record(record))
         self._frames.flush()
         os.fsync(self._frames.fileno())
+
+    def write_outcome(self, outcome: dict[str, Any]) -> None:
+        """Add the run's outcome (per bone: frames flagged, recovered, failed) to ``track.json``."""
+        saved = json.loads(self.settings_path.read_text(encoding="utf-8"))
+        atomic_write_json(self.settings_path, {**saved, OUTCOME_KEY: outcome})
 
     def close(self) -> None:
         """Close both files and release the folder's lock."""
