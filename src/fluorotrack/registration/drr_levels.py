@@ -24,6 +24,7 @@ from fluorotrack.geometry.camera import Camera
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.models.bone_volume import BoneAttenuation, bone_attenuation
 from fluorotrack.models.volume import Volume
+from fluorotrack.registration.drr_masks import truncation_caps, working_masks
 from fluorotrack.registration.drr_similarity import DrrSimilarity, attenuation_candidates
 
 
@@ -124,6 +125,7 @@ class DrrLevels:
         initial: Sequence[np.ndarray],
         *,
         coarse: bool,
+        fields: Mapping[str, np.ndarray | None] | None = None,
     ) -> DrrSimilarity:
         """Return the ``drr`` similarity of a frame at the coarse or the fine level.
 
@@ -137,6 +139,10 @@ class DrrLevels:
             Initial poses.
         coarse : bool
             The coarse level (when ``drr_coarse_pixel_mm > 0``).
+        fields : mapping of str to (H, W) bool array or None, optional
+            Full-resolution exposed fields of the frames
+            (:func:`fluorotrack.imaging.field.exposed_field`); with the bones' truncated
+            ends they fix the pixels the correlations use (:mod:`.drr_masks`).
         """
         opt = self.options
         pixel_mm = opt.drr_coarse_pixel_mm if coarse and opt.drr_coarse_pixel_mm > 0 \
@@ -153,8 +159,13 @@ class DrrLevels:
                                               sigmaY=opt.drr_sigma)) for n, a in cands]
             images[c] = cands
         att = [self.attenuation(i, spacing) for i in range(len(self.bones))]
+        caps = [truncation_caps(bone, volume)
+                for bone, volume in zip(self.bones, self.volumes, strict=True)]
+        valid = working_masks(cameras, b, fields, caps, initial,
+                              px_per_mm=self.px_per_mm(initial),
+                              reach_px=3.0 * opt.drr_sigma + 1.0)
         return DrrSimilarity(
             images, cameras, self.bones, att, initial, sigma=opt.drr_sigma,
             measure=opt.drr_measure, roi_margin_px=opt.roi_margin_px / b,
-            roi_margin_frac=opt.roi_margin_frac,
+            roi_margin_frac=opt.roi_margin_frac, valid=valid,
         )

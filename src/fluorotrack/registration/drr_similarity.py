@@ -107,6 +107,8 @@ def _parts(image: np.ndarray, measure: str) -> list[np.ndarray]:
 
 
 def _centred(a: np.ndarray) -> tuple[np.ndarray, float]:
+    if a.size == 0:
+        return a.ravel(), 0.0
     a = (a - np.float32(a.mean())).ravel()
     return a, float(np.sqrt(np.dot(a, a)))
 
@@ -116,6 +118,19 @@ class _DrrView:
     roi: Roi
     candidates: list[list[tuple[np.ndarray, float]]]  # per candidate, centred parts + norms
     context: np.ndarray  # neighbours' DRRs over this ROI
+    index: np.ndarray | None = None  # flat indices of the ROI's pixels in use (None: all)
+
+
+def _roi_index(valid: np.ndarray | None, roi: Roi) -> np.ndarray | None:
+    """Flat indices of the usable pixels of ``roi`` (None when all are usable)."""
+    if valid is None:
+        return None
+    inside = valid[roi.slices]
+    return None if inside.all() else np.flatnonzero(inside)
+
+
+def _pick(a: np.ndarray, index: np.ndarray | None) -> np.ndarray:
+    return a.ravel() if index is None else a.ravel()[index]
 
 
 class DrrSimilarity:
@@ -140,6 +155,9 @@ class DrrSimilarity:
         See the module docstring.
     roi_margin_px, roi_margin_frac : float, optional
         Enlargement of the ROIs.
+    valid : mapping of str to (H, W) bool array or None, optional
+        Per camera, the pixels the correlations may use (:mod:`.drr_masks`: the exposed
+        field, away from truncated bone ends); a camera without one uses every pixel.
     """
 
     def __init__(
@@ -154,6 +172,7 @@ class DrrSimilarity:
         measure: str = "gradient",
         roi_margin_px: float = 20.0,
         roi_margin_frac: float = 0.1,
+        valid: Mapping[str, np.ndarray | None] | None = None,
     ) -> None:
         if measure not in DRR_MEASURES:
             raise ValueError(f"measure: {measure!r} is not one of {DRR_MEASURES}")
@@ -172,12 +191,14 @@ class DrrSimilarity:
                                 roi_margin_px, roi_margin_frac):
             per_cam: dict[str, _DrrView] = {}
             for c, roi in rois.items():
+                index = _roi_index((valid or {}).get(c), roi)
                 cands = []
                 for _, image in images[c]:
                     a = np.ascontiguousarray(image[roi.slices], dtype=np.float32)
-                    cands.append([_centred(p) for p in _parts(a, measure)])
+                    cands.append([_centred(_pick(p, index)) for p in _parts(a, measure)])
                 per_cam[c] = _DrrView(roi=roi, candidates=cands,
-                                      context=np.zeros((roi.height, roi.width), np.float32))
+                                      context=np.zeros((roi.height, roi.width), np.float32),
+                                      index=index)
             self.views.append(per_cam)
         self.chosen = dict.fromkeys(self.camera_names, 0)
         self.set_context(initial)
@@ -218,7 +239,8 @@ class DrrSimilarity:
                     continue
                 model = self.model_image(i, poses[i], c)
                 for k in range(n):
-                    totals[k] += self._correlate(views[c].candidates[k], model)
+                    totals[k] += self._correlate(views[c].candidates[k], model,
+                                                 views[c].index)
             self.chosen[c] = int(np.argmax(totals))
 
     @property
@@ -233,17 +255,17 @@ class DrrSimilarity:
         model += view.context
         return model
 
-    def _correlate(self, frame_parts: list[tuple[np.ndarray, float]], model: np.ndarray
-                   ) -> float:
+    def _correlate(self, frame_parts: list[tuple[np.ndarray, float]], model: np.ndarray,
+                   index: np.ndarray | None = None) -> float:
         total = 0.0
         for (a, na), part in zip(frame_parts, _parts(model, self.measure), strict=True):
             if self.measure == "ncc":  # image values: centre first (float32 cancellation)
-                p, n_p = _centred(part)
+                p, n_p = _centred(_pick(part, index))
                 pp = n_p * n_p
             else:  # Sobel parts have a mean near 0; a has zero mean: a . (p - mean) = a . p
-                p = part.ravel()
-                pp = float(np.dot(p, p)) - float(p.sum()) ** 2 / p.size
-            if na > 0 and pp > 0:
+                p = _pick(part, index)
+                pp = float(np.dot(p, p)) - float(p.sum()) ** 2 / max(p.size, 1)
+            if na > 0 and p.size and pp > 0:
                 total += float(np.dot(a, p)) / (na * np.sqrt(pp))
         return total / len(frame_parts)
 
@@ -252,7 +274,7 @@ class DrrSimilarity:
         out: dict[str, float] = {}
         for c, view in self.views[bone_index].items():
             model = self.model_image(bone_index, tf_world_bone, c)
-            out[c] = self._correlate(view.candidates[self.chosen[c]], model)
+            out[c] = self._correlate(view.candidates[self.chosen[c]], model, view.index)
         return out
 
     def score(self, bone_index: int, tf_world_bone: np.ndarray) -> float:

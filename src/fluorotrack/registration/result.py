@@ -140,6 +140,9 @@ class PreparedFrame:
         The trapezoid-corrected frames (the ``"drr"`` similarity).
     full_scale : dict of str to float or None
         Full scale of each camera's raw frames (``"drr"``: the ``"linear"`` intensity).
+    fields : dict of str to (H, W) bool array or None, or None
+        Exposed field of each camera's frame (``"drr"``;
+        :func:`fluorotrack.imaging.field.exposed_field`; None: no dark surround).
     """
 
     edges: dict[str, np.ndarray]
@@ -148,3 +151,4 @@ class PreparedFrame:
     attenuation: dict[str, np.ndarray] | None = None
     frames: dict[str, np.ndarray] | None = None
     full_scale: dict[str, float] | None = None
+    fields: dict[str, np.ndarray | None] | None = None

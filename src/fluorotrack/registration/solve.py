@@ -51,6 +51,7 @@ from fluorotrack.imaging.edges import (
     to_8bit_float,
     warp_trapezoid,
 )
+from fluorotrack.imaging.field import exposed_field
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.models.sdf import penetration_depth
 from fluorotrack.models.volume import Volume
@@ -209,13 +210,15 @@ class FrameRegistrar:
         attenuation = None
         if self.options.similarity == "pathlength":
             attenuation = {c: self.attenuation_image(c, images[c]) for c in self.cameras}
-        frames = scales = None
+        frames = scales = fields = None
         if self.options.similarity == "drr":
             frames = {c: self._checked(c, images[c]) for c in self.cameras}
             scales = {c: full_scale(images[c]) for c in self.cameras}
+            fields = {c: exposed_field(frames[c], full_scale=scales[c]) for c in self.cameras}
         prepared = PreparedFrame(
             edges={c: self.edge_image(c, images[c]) for c in self.cameras}, frame=frame,
             gradients=gradients, attenuation=attenuation, frames=frames, full_scale=scales,
+            fields=fields,
         )
         if frame is not None:
             if len(self._cache) >= 4:
@@ -246,7 +249,7 @@ class FrameRegistrar:
             if prepared.frames is None or prepared.full_scale is None:
                 raise InputError("prepared frame: no frames for the drr similarity")
             drr = self.drr.similarity(prepared.frames, prepared.full_scale, initial,
-                                      coarse=coarse)
+                                      coarse=coarse, fields=prepared.fields)
             if opt.drr_edge_weight <= 0:
                 return drr
             edges = EdgeSimilarity(
