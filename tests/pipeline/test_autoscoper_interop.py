@@ -112,6 +112,11 @@ def test_import_writes_a_trial_in_autoscoper_volume_coordinates(sample, tmp_path
     record = json.loads(result.record.read_text())
     assert record["volumes"][0]["flip"] == [1, 0, 0]
     assert record["render_resolution"] == [256, 256]
+    # volumes in their own coordinates: no overlap at the identity is the CT's own
+    assert trial.options["registration"] == {"penalty_relative": False}
+    from fluorotrack.pipeline.register import RegisterOptions, register_settings
+
+    assert register_settings(result.trial, RegisterOptions())[2].penalty_relative is False
 
 
 def test_import_options_threshold_and_names(sample, tmp_path):
@@ -192,8 +197,8 @@ def test_xmalab_points_and_rigid_bodies(sample, tmp_path):
                                                    PoseRow(1, "bone", tf1, {})])
     result = export_xmalab(tmp_path / "r", tmp_path / "xma", imported.trial)
     text = result.points.read_text().splitlines()
-    assert text[0] == "bone_cam1_X , bone_cam1_Y , bone_cam2_X , bone_cam2_Y"
-    assert text[3] == "NaN , NaN , NaN , NaN"
+    assert text[0] == "bone_cam1_X,bone_cam1_Y,bone_cam2_X,bone_cam2_Y"  # XMALab's layout
+    assert text[3] == "NaN,NaN,NaN,NaN"
     trial = load_trial(imported.trial)
     model = trial.load_bones()["bone"]
     from fluorotrack.models.anatomy import mesh_centroid
@@ -206,8 +211,11 @@ def test_xmalab_points_and_rigid_bodies(sample, tmp_path):
             np.testing.assert_allclose(back[frame, k], cam.project(world[None])[0], atol=1e-9)
     # XMALab pixels: 1-based, y up
     u, v = trial.cameras["cam1"].project((tf0[:3, :3] @ centroid + tf0[:3, 3])[None])[0]
-    x, y = (float(s) for s in text[1].split(" , ")[:2])
+    x, y = (float(s) for s in text[1].split(",")[:2])
     assert abs(x - (u + 1)) < 1e-9 and abs(y - (H - v)) < 1e-9
+    spaced = tmp_path / "spaced.csv"  # " , " separators (hand-edited files) read the same
+    spaced.write_text(result.points.read_text().replace(",", " , "))
+    np.testing.assert_allclose(read_points_csv(spaced, [H, H])["bone"], back)
     bodies = read_rigid_body_csv(result.rigid_bodies)
     np.testing.assert_allclose(bodies["bone"][0], tf0, atol=1e-12)
     assert np.all(np.isnan(bodies["bone"][2]))

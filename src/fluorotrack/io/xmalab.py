@@ -20,7 +20,7 @@ per body, optionally a header line and optionally a leading ``Frame`` column (1-
 Untracked frames hold ``NaN``. The 16 values of a body are its 4x4 transformation read
 column by column (OpenGL/Maya order), as XMALab's header names them: ``<body>_R11,
 <body>_R12, <body>_R13, <body>_01, <body>_R21, ..., <body>_03, <body>_TX, <body>_TY,
-<body>_TZ, <body>_1`` (XMALab itself writes ``_TY`` twice; both spellings are read). So
+<body>_TZ, <body>_1`` (older XMALab versions wrote ``_TY`` twice; both spellings are read). So
 values 0..2 are the first *column* of the rotation, values 12..14 the translation. The
 transformation maps body (reference) coordinates to XMALab world (lab) coordinates, i.e. it
 is ``tf_world_body`` in the units of the calibration (normally mm). Filtered exports append

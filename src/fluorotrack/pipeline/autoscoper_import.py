@@ -344,6 +344,10 @@ def import_autoscoper(
         "description": f"imported from the Autoscoper configuration {cfg.resolve()}",
         "cameras": spec_cameras,
         "bones": spec_bones,
+        # every volume has its own coordinates: at the identity poses the bones overlap by
+        # chance (radius and ulna of the wrist sample by 7.4 mm), not as a CT's segmentation
+        # left them, so no overlap may be forgiven there (penalty_relative)
+        "registration": {"penalty_relative": False},
     }
     tracked_rows = []
     for bone, vol in zip(bones, config.volumes, strict=True):

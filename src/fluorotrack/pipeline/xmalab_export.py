@@ -4,12 +4,13 @@ Two files, in the layouts XMALab itself writes (sources in ``docs/interop.md``):
 
 - ``<trial>_2Dpoints.csv``: XMALab's "export 2D points" (``Trial::save2dPoints``, one file,
   header row): one line per frame, for every point and camera the columns
-  ``<point>_cam<k>_X , <point>_cam<k>_Y`` (points in order, cameras 1-based in the trial's
-  order), ``NaN , NaN`` where the point is not known. fluorotrack writes one point per bone:
-  the bone's centroid (:func:`fluorotrack.models.anatomy.mesh_centroid`, the origin of its
-  anatomical frame) projected into each view with the registered pose. Pixels are XMALab's
-  1-based, y-up ones (``X = u + 1``, ``Y = H - v``: the export's "offset by 1" and "y inverted"
-  options), of the undistorted images.
+  ``<point>_cam<k>_X,<point>_cam<k>_Y`` (points in order, cameras 1-based in the trial's
+  order), ``NaN,NaN`` where the point is not known, separators ``,`` as XMALab writes them
+  (:func:`read_points_csv` also reads the `` , `` of hand-edited files). One point per
+  bone: its centroid (:func:`fluorotrack.models.anatomy.mesh_centroid`, the origin of its
+  anatomical frame) projected into each view with the registered pose. Pixels are
+  XMALab's 1-based, y-up ones (``X = u + 1``, ``Y = H - v``: the export's "offset by 1"
+  and "y inverted" options), of the undistorted images.
 - ``<trial>_rigidbodies.csv``: XMALab's "export rigid body transformations"
   (:func:`fluorotrack.io.xmalab.write_rigid_body_csv`): ``tf_world_bone`` per frame and bone.
 """
@@ -91,7 +92,7 @@ def centroid_tracks(
 def write_points_csv(
     path: Path, tracks: dict[str, dict[str, np.ndarray]], heights: dict[str, int]
 ) -> Path:
-    """Write XMALab's 2-D point CSV (header, ``" , "`` separators, 1-based y-up pixels).
+    """Write XMALab's 2-D point CSV (header, ``,`` separators, 1-based y-up pixels).
 
     Parameters
     ----------
@@ -115,7 +116,7 @@ def write_points_csv(
         for k, _ in enumerate(cams, start=1):
             header += [f"{name}_cam{k}_X", f"{name}_cam{k}_Y"]
     n = len(next(iter(next(iter(tracks.values())).values())))
-    lines = [" , ".join(header)]
+    lines = [",".join(header)]
     for f in range(n):
         cells = []
         for name in names:
@@ -125,7 +126,7 @@ def write_points_csv(
                     cells += [repr(float(u + 1.0)), repr(float(heights[cam] - v))]
                 else:
                     cells += ["NaN", "NaN"]
-        lines.append(" , ".join(cells))
+        lines.append(",".join(cells))
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path
@@ -158,7 +159,7 @@ def read_points_csv(path: str | os.PathLike[str], heights: list[int]) -> dict[st
     header = [c.strip() for c in lines[0].split(",")]
     n_cams = len(heights)
     if len(header) % (2 * n_cams) or not header[0].endswith("_cam1_X"):
-        raise InputError(f"{path}: header is not <point>_cam<k>_X , <point>_cam<k>_Y ...")
+        raise InputError(f"{path}: header is not <point>_cam<k>_X,<point>_cam<k>_Y,...")
     names = [header[i][: -len("_cam1_X")] for i in range(0, len(header), 2 * n_cams)]
     data = np.array([[float(c) for c in ln.split(",")] for ln in lines[1:]], dtype=float)
     data = data.reshape(len(lines) - 1, len(names), n_cams, 2)
