@@ -95,3 +95,39 @@ def test_masked_correlation_ignores_what_lies_outside(phantoms):
         assert dirty[c] == pytest.approx(clean[c], abs=1e-6)
     unmasked = scores(planted, None)
     assert any(abs(unmasked[c] - clean[c]) > 1e-3 for c in cameras)
+
+
+def test_preferred_shifts_find_the_view_that_disagrees(phantoms):
+    """A frame whose cam1 view shows the bone 4 px to the right: cam1 wants 4 px, cam2 none."""
+    from fluorotrack.registration.contours import Roi
+    from fluorotrack.registration.drr_similarity import _shifted
+
+    cameras = phantoms.make_cameras(size=(160, 160), pixel=1.5)
+    bone = phantoms.make_bone("lump")
+    pose = np.eye(4)
+    probe = DrrSimilarity({c: [("x", np.zeros((160, 160), np.float32))] for c in cameras},
+                          cameras, [bone], [None], [pose], sigma=1.0, pixel_mm=0.5)
+    full = Roi(0, 0, 160, 160)
+    images = {c: probe.render(0, pose, c, full) for c in cameras}
+    images["cam1"] = _shifted(images["cam1"], 4, 0)
+    sim = DrrSimilarity({c: [("x", a)] for c, a in images.items()}, cameras, [bone], [None],
+                        [pose], sigma=1.0, pixel_mm=0.5)
+    shifts = sim.preferred_shifts_mm(0, pose, 3.0)
+    assert shifts["cam1"][0] == pytest.approx(2.0)  # 4 px of 0.5 mm
+    assert shifts["cam1"][1] > 0.05
+    assert shifts["cam2"] == (0.0, 0.0)
+
+
+def test_bone_status_disagree():
+    from fluorotrack.registration.bone_status import bone_status
+
+    cams = {"cam1": 0.5, "cam2": 0.4}
+    rules = {"converged": True, "lost_score": 0.1, "drop_tolerance": 0.02, "agree_mm": 1.5,
+             "agree_gain": 0.02}
+    agree = {"cam1": (0.5, 0.01), "cam2": (0.0, 0.0)}
+    assert bone_status(0.8, 0.9, cams, shifts=agree, **rules) == "ok"
+    small_gain = {"cam1": (3.0, 0.01), "cam2": (0.0, 0.0)}
+    assert bone_status(0.8, 0.9, cams, shifts=small_gain, **rules) == "ok"
+    apart = {"cam1": (3.0, 0.05), "cam2": (0.0, 0.0)}
+    assert bone_status(0.8, 0.9, cams, shifts=apart, **rules) == "disagree"
+    assert bone_status(0.8, 0.9, {"cam1": 0.05, "cam2": 0.4}, shifts=apart, **rules) == "lost"

@@ -168,4 +168,5 @@ class DrrLevels:
             images, cameras, self.bones, att, initial, sigma=opt.drr_sigma,
             measure=opt.drr_measure, roi_margin_px=opt.roi_margin_px / b,
             roi_margin_frac=opt.roi_margin_frac, valid=valid,
+            pixel_mm=b / self.px_per_mm(initial),
         )

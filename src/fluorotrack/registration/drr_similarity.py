@@ -158,6 +158,8 @@ class DrrSimilarity:
     valid : mapping of str to (H, W) bool array or None, optional
         Per camera, the pixels the correlations may use (:mod:`.drr_masks`: the exposed
         field, away from truncated bone ends); a camera without one uses every pixel.
+    pixel_mm : float, optional
+        Size of a pixel of ``images`` at the bones, mm (:meth:`preferred_shifts_mm`).
     """
 
     def __init__(
@@ -173,6 +175,7 @@ class DrrSimilarity:
         roi_margin_px: float = 20.0,
         roi_margin_frac: float = 0.1,
         valid: Mapping[str, np.ndarray | None] | None = None,
+        pixel_mm: float = 1.0,
     ) -> None:
         if measure not in DRR_MEASURES:
             raise ValueError(f"measure: {measure!r} is not one of {DRR_MEASURES}")
@@ -181,6 +184,7 @@ class DrrSimilarity:
         self.camera_names = list(cameras)
         self.sigma = float(sigma)
         self.measure = measure
+        self.pixel_mm = float(pixel_mm)
         self._P = {c: np.asarray(cameras[c].P, dtype=np.float64) for c in self.camera_names}
         self._source = {c: np.asarray(cameras[c].source_position) for c in self.camera_names}
         self._depth = {c: depth_projection(cameras[c]) for c in self.camera_names}
@@ -280,6 +284,58 @@ class DrrSimilarity:
     def score(self, bone_index: int, tf_world_bone: np.ndarray) -> float:
         """``S_i``: the sum of the per-camera correlations."""
         return float(sum(self.camera_scores(bone_index, tf_world_bone).values()))
+
+    def preferred_shifts(self, bone_index: int, tf_world_bone: np.ndarray, reach_px: int
+                         ) -> dict[str, tuple[float, float]]:
+        """Per camera, how far (px) and with what gain each view alone would move the bone.
+
+        The bone's DRR (its neighbours' context held still) is shifted over the ROI by
+        every whole-pixel offset up to ``reach_px`` in x and y; the camera term of each
+        shift is compared with the unshifted one.
+
+        Returns
+        -------
+        dict of str to (float, float)
+            Per camera: the length (working px) of the best-scoring shift and its gain
+            (best term minus the term at the pose, >= 0).
+        """
+        out: dict[str, tuple[float, float]] = {}
+        for c, view in self.views[bone_index].items():
+            own = self.render(bone_index, tf_world_bone, c, view.roi)
+            parts = view.candidates[self.chosen[c]]
+            at_pose = self._correlate(parts, own + view.context, view.index)
+            best, best_len = at_pose, 0.0
+            for dy in range(-reach_px, reach_px + 1):
+                for dx in range(-reach_px, reach_px + 1):
+                    if dx == 0 and dy == 0:
+                        continue
+                    value = self._correlate(parts, _shifted(own, dx, dy) + view.context,
+                                            view.index)
+                    if value > best:
+                        best, best_len = value, float(np.hypot(dx, dy))
+            out[c] = (best_len, best - at_pose)
+        return out
+
+    def preferred_shifts_mm(self, bone_index: int, tf_world_bone: np.ndarray, reach_mm: float
+                            ) -> dict[str, tuple[float, float]]:
+        """:meth:`preferred_shifts` searched up to ``reach_mm``, lengths in mm at the bone."""
+        reach = max(1, int(np.ceil(reach_mm / self.pixel_mm)))
+        return {c: (length * self.pixel_mm, gain) for c, (length, gain)
+                in self.preferred_shifts(bone_index, tf_world_bone, reach).items()}
+
+
+def _shifted(image: np.ndarray, dx: int, dy: int) -> np.ndarray:
+    """``image`` moved by whole pixels (``dx`` right, ``dy`` down), zeros shifted in."""
+    out = np.zeros_like(image)
+    h, w = image.shape
+    if abs(dx) >= w or abs(dy) >= h:
+        return out
+    src_y = slice(max(0, -dy), h - max(0, dy))
+    dst_y = slice(max(0, dy), h - max(0, -dy))
+    src_x = slice(max(0, -dx), w - max(0, dx))
+    dst_x = slice(max(0, dx), w - max(0, -dx))
+    out[dst_y, dst_x] = image[src_y, src_x]
+    return out
 
 
 class SumSimilarity:

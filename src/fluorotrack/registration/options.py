@@ -187,6 +187,10 @@ class RegistrationOptions:
         (:mod:`.bone_status`).
     score_drop_tolerance : float
         A bone whose ``S_i`` ends more than this below its initial value is ``worse``.
+    agree_mm, agree_gain : float
+        ``"drr"`` mode: a bone whose DRR, shifted in some view by more than ``agree_mm``
+        (mm at the bone, searched up to twice that), scores higher in that view by more than
+        ``agree_gain`` is ``disagree`` (:mod:`.bone_status`; ``agree_mm = 0``: not checked).
     """
 
     mu: float = 1000.0
@@ -231,6 +235,8 @@ class RegistrationOptions:
     penalty_relative: bool = False
     lost_camera_score: float = 0.1
     score_drop_tolerance: float = 0.02
+    agree_mm: float = 1.5
+    agree_gain: float = 0.02
 
     def __post_init__(self) -> None:
         self.steps = tuple(float(s) for s in self.steps)
@@ -274,6 +280,8 @@ class RegistrationOptions:
             raise InputError("[registration] pathlength_shell_mm: must be >= 0")
         if self.penalty_tolerance_mm < 0:
             raise InputError("[registration] penalty_tolerance_mm: must be >= 0")
+        if self.agree_mm < 0 or self.agree_gain < 0:
+            raise InputError("[registration] agree_mm, agree_gain: must be >= 0")
         if self.mu < 0:
             raise InputError(f"[registration] mu: must be >= 0, got {self.mu}")
         if self.max_iterations < 1:

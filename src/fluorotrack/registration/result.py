@@ -49,9 +49,14 @@ class FrameResult:
     initial_scores : dict of str to float
         ``S_i`` at the initial poses.
     bone_status : dict of str to str
-        Per bone ``ok``, ``unconverged``, ``worse`` or ``lost`` (:mod:`.bone_status`).
+        Per bone ``ok``, ``unconverged``, ``worse``, ``disagree`` or ``lost``
+        (:mod:`.bone_status`).
     intensity : dict of str to str
         ``"drr"`` mode: the intensity candidate used per camera.
+    preferred_shift : dict of str to dict of str to [float, float]
+        ``"drr"`` mode: per bone and camera, the length (mm at the bone) of the image shift
+        of the bone's DRR that view's term prefers, and its gain (``disagree``,
+        :mod:`.bone_status`).
     """
 
     frame: int
@@ -72,6 +77,7 @@ class FrameResult:
     initial_scores: dict[str, float] = field(default_factory=dict)
     bone_status: dict[str, str] = field(default_factory=dict)
     intensity: dict[str, str] = field(default_factory=dict)
+    preferred_shift: dict[str, dict[str, list[float]]] = field(default_factory=dict)
 
     @property
     def status(self) -> str:
@@ -103,6 +109,8 @@ class FrameResult:
             "initial_scores": {k: float(v) for k, v in self.initial_scores.items()},
             "bone_status": dict(self.bone_status),
             "intensity": dict(self.intensity),
+            "preferred_shift": {b: {c: [float(x) for x in v] for c, v in d.items()}
+                                for b, d in self.preferred_shift.items()},
             "camera_scores": {
                 b: {c: float(v) for c, v in d.items()} for b, d in self.camera_scores.items()
             },

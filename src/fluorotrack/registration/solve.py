@@ -431,10 +431,12 @@ class FrameRegistrar:
         start_scores = {n: float(initial_scores[i]) for i, n in enumerate(names)}
         problems, unmeasurable = result_problems(before, self.cameras, self.bones, poses,
                                                  frame=int(frame))
+        shifts = _preferred_shifts(sim, tfs, names, opt)
         status = {
             n: bone_status(initial_scores[i], scores[n], cam_scores[n], converged=res.converged,
                            lost_score=opt.lost_camera_score,
-                           drop_tolerance=opt.score_drop_tolerance)
+                           drop_tolerance=opt.score_drop_tolerance, shifts=shifts.get(n),
+                           agree_mm=opt.agree_mm, agree_gain=opt.agree_gain)
             for i, n in enumerate(names)
         }
         penetration = {}
@@ -451,7 +453,23 @@ class FrameRegistrar:
             problems=problems, unmeasurable=unmeasurable,
             initial_scores=start_scores, bone_status=status,
             intensity=getattr(sim, "chosen_names", {}),
+            preferred_shift={n: {c: list(v) for c, v in d.items()} for n, d in shifts.items()},
         )
+
+
+def _preferred_shifts(sim: Any, poses: list[np.ndarray], names: list[str],
+                      options: RegistrationOptions) -> dict[str, dict[str, tuple[float, float]]]:
+    """Per bone and camera, the image shift its ``drr`` term prefers (mm, gain); {} else.
+
+    Searched up to twice ``agree_mm`` (:mod:`.bone_status`, ``disagree``).
+    """
+    parts = [sim] if isinstance(sim, DrrSimilarity) else [
+        p for _, p in getattr(sim, "parts", []) if isinstance(p, DrrSimilarity)]
+    if not parts or options.agree_mm <= 0:
+        return {}
+    drr = parts[0]
+    return {n: drr.preferred_shifts_mm(i, poses[i], 2.0 * options.agree_mm)
+            for i, n in enumerate(names)}
 
 
 def registrar_from_trial(trial: Any, options: RegistrationOptions | None = None
