@@ -189,6 +189,34 @@ def test_export_of_a_trial_not_from_autoscoper_writes_its_volume(sample, tmp_pat
     assert vol_a.data.sum() == vol_b.data.sum()
 
 
+def test_export_writes_video_and_stack_frames_as_image_folders(sample, tmp_path):
+    """Autoscoper's CameraRootDir is a folder: a TIFF stack's frames become one."""
+    from fluorotrack.io.images import open_frames
+
+    imported = import_autoscoper(sample, tmp_path / "trial")
+    (tmp_path / "trial" / "autoscoper.json").unlink()
+    trial = load_trial(imported.trial)
+    folder = trial.camera_settings["cam1"].images
+    stack = tmp_path / "cam1_stack.tif"
+    frames = [open_frames(folder).read(k) for k in range(trial.n_frames)]
+    tifffile.imwrite(stack, np.stack(frames), photometric="minisblack")
+    toml = imported.trial.read_text()
+    imported.trial.write_text(toml.replace(f'images = "{folder}"', f'images = "{stack}"', 1))
+    assert load_trial(imported.trial).camera_settings["cam1"].images == stack
+    write_poses_csv(tmp_path / "poses.csv", [PoseRow(0, "bone", _random_poses(5, 1)[0], {})])
+    exported = export_autoscoper(tmp_path / "poses.csv", tmp_path / "back", imported.trial)
+    written = tmp_path / "back" / "images" / "cam1"
+    assert sorted(p.name for p in written.iterdir()) == [
+        f"cam1.{k:04d}.tif" for k in range(1, trial.n_frames + 1)]
+    for k, frame in enumerate(frames):
+        np.testing.assert_array_equal(tifffile.imread(written / f"cam1.{k + 1:04d}.tif"), frame)
+    assert any("cam1" in note and "images/cam1" in note for note in exported.notes)
+    again = load_trial(import_autoscoper(exported.cfg, tmp_path / "again").trial)
+    assert Path(again.camera_settings["cam1"].images).resolve() == written.resolve()
+    assert Path(again.camera_settings["cam2"].images).resolve() == Path(
+        trial.camera_settings["cam2"].images).resolve()
+
+
 def test_xmalab_points_and_rigid_bodies(sample, tmp_path):
     imported = import_autoscoper(sample, tmp_path / "trial")
     tf0, tf1 = _random_poses(3, 2)

@@ -22,6 +22,8 @@ another trial, a bone with a ``volume`` is written as a TIFF stack ``volumes/<bo
 that volume's coordinates (``meshes/<bone>.stl``, ``MeshFile``), and its ``.tra`` holds
 ``tf_world_bone @ tf_model_volume``; bones without a volume cannot be opened in Autoscoper
 and are left out of the ``.cfg`` (their ``.tra`` is still written, the pose of the mesh).
+Such a trial's cameras whose frames are a video, TIFF stack or DICOM file are written as
+image folders ``images/<camera>/`` (Autoscoper's ``CameraRootDir`` is a folder).
 """
 
 from __future__ import annotations
@@ -38,6 +40,32 @@ from fluorotrack.errors import InputError
 
 #: HU offset of the uint16 TIFF stacks written for volumes not imported from Autoscoper.
 TIFF_HU_OFFSET = 1024.0
+
+
+def _image_folder(images: Path, out: Path, camera: str, notes: list[str]) -> Path:
+    """Return a camera's frames as the image folder Autoscoper's ``CameraRootDir`` needs.
+
+    A folder is used as it is. A video, multi-page TIFF or DICOM file is written frame by
+    frame to ``out/images/<camera>/<camera>.NNNN.tif`` (1-based, zero-padded: Autoscoper
+    orders the folder by name), values and type unchanged (a colour video's frames as the
+    grey levels fluorotrack reads).
+    """
+    images = Path(images)
+    if images.is_dir():
+        return images
+    import tifffile
+
+    from fluorotrack.io.images import open_frames
+
+    source = open_frames(images)
+    folder = out / "images" / camera
+    folder.mkdir(parents=True, exist_ok=True)
+    for k in range(source.n_frames):
+        tifffile.imwrite(folder / f"{camera}.{k + 1:04d}.tif", source.read(k),
+                         photometric="minisblack")
+    notes.append(f"{camera}: {source.n_frames} frames of {images.name} written to "
+                 f"{folder.relative_to(out)}/ (Autoscoper reads image folders)")
+    return folder
 
 
 @dataclass(frozen=True)
@@ -258,7 +286,8 @@ def export_autoscoper(
 
             for name, camera in loaded.cameras.items():
                 cameras.append(write_mayacam(out / "calibration" / f"{name}.txt", camera))
-                dirs.append(loaded.camera_settings[name].images)
+                dirs.append(_image_folder(loaded.camera_settings[name].images, out, name,
+                                          notes))
             if any(s.trapezoid is not None for s in loaded.camera_settings.values()):
                 notes.append("trapezoid correction is not carried over (MayaCam has none)")
         config = AutoscoperConfig(
