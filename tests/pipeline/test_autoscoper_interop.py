@@ -270,6 +270,15 @@ def test_cli_import_and_export(sample, tmp_path, capsys):
     assert "expected OLD=NEW" in capsys.readouterr().err
 
 
+def test_import_to_a_relative_folder(sample, tmp_path, monkeypatch):
+    """``-o wrist`` from another folder: trial.toml's paths are relative to the trial."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["import", "autoscoper", str(sample), "-o", "rel"]) == 0
+    trial = load_trial(tmp_path / "rel")
+    assert trial.bones["bone"].mesh.is_file() and "rel/rel" not in (
+        tmp_path / "rel" / "trial.toml").read_text()
+
+
 @pytest.mark.skipif(
     not WRIST.is_dir(), reason=f"real Autoscoper wrist sample not present at {WRIST.resolve()}"
 )

@@ -277,7 +277,7 @@ def import_autoscoper(
 
     options = options or AutoscoperImportOptions()
     cfg = Path(cfg)
-    out = Path(out)
+    out = Path(out).resolve()  # the trial.toml paths are relative to it, whatever the cwd
     config = read_autoscoper_cfg(cfg)
     if len(config.cameras) < 2:
         raise InputError(f"{cfg}: {len(config.cameras)} camera; fluorotrack needs two or more")
