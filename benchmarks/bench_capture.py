@@ -22,7 +22,7 @@ Figures (issue 14):
   sphere), per frame; the rate and the errors of every bone-frame, seconds per frame.
 - A plot of the rates (``--plot PNG``; ``docs/images/capture-range.png``).
 
-Trials: ``--trial PATH`` (repeat), default the simulated ``spine4-static`` and ``single-L1``
+Trials: ``--trial PATH`` (repeat), default the simulated ``spine4-static-real`` and ``single-L1``
 at ``--binning`` (cached under ``cache_dir()/bench-capture``). Seconds are wall time on the
 machine of the run, next to the local solver's in the same run. ``--smoke``: single-L1 at
 binning 8, one frame, level 20, a small search (figures mean nothing).
@@ -98,6 +98,16 @@ def _scores(errors: list[tuple[float, float]]) -> dict:
             "errors": arr.round(4).tolist()}
 
 
+def _progress(path: Path, frame: int, level: str, runs: dict, n: int, seconds: dict) -> None:
+    """One line on stderr per frame and level (mm/deg of each bone, local then search)."""
+    def fmt(errs: list) -> str:
+        return " ".join(f"{e[0]:.2f}/{e[1]:.2f}" for e in errs[-n:])
+
+    print(f"{path.name} frame {frame} level {level}: local {fmt(runs['local'][level])} "
+          f"({seconds['local'][-1]:.0f} s), search {fmt(runs['search'][level])} "
+          f"({seconds['search'][-1]:.0f} s)", file=sys.stderr, flush=True)
+
+
 def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: float,
                orientation_deg: float, seed: int, rotation_samples: int,
                overrides: dict | None = None) -> dict:
@@ -140,10 +150,14 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
             seconds["search"].append(time.perf_counter() - t0)
             runs["search"].setdefault(f"{level:g}", []).extend(
                 pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
+            _progress(path, k, f"{level:g}", runs, len(names), seconds)
         t0 = time.perf_counter()
         found = find_poses(registrar, images, group, blind_opts, frame=k)
         seconds["no-initial"].append(time.perf_counter() - t0)
         blind.extend(pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
+        print(f"{path.name} frame {k} no initial pose: "
+              + " ".join(f"{e[0]:.2f}/{e[1]:.2f}" for e in blind[-len(names):])
+              + f" ({seconds['no-initial'][-1]:.0f} s)", file=sys.stderr, flush=True)
     out = {"trial": str(path), "bones": names, "frames": frames,
            "image_px": [trial.cameras[c].width for c in trial.cameras],
            "cone_deg": cone, "orientation_deg": orientation_deg,
@@ -176,7 +190,7 @@ def _table(run: dict) -> str:
 
 
 def plot(runs: list[dict], path: Path) -> Path:
-    """Plot the captured rate against the start error, local vs search, per trial."""
+    """Plot the success rate (the issue's criterion) against the start error, per trial."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -187,14 +201,14 @@ def plot(runs: list[dict], path: Path) -> Path:
         name = Path(run["trial"]).name
         levels = [float(k) for k in run["local"]]
         colour = f"C{i}"
-        ax.plot(levels, [100 * v["captured"] for v in run["local"].values()], "o--",
+        ax.plot(levels, [100 * v["rate"] for v in run["local"].values()], "o--",
                 color=colour, label=f"{name}: local solver")
-        ax.plot(levels, [100 * v["captured"] for v in run["search"].values()], "s-",
+        ax.plot(levels, [100 * v["rate"] for v in run["search"].values()], "s-",
                 color=colour, label=f"{name}: with the search")
     ax.axhline(95, color="0.6", lw=0.8)
     ax.axhline(80, color="0.6", lw=0.8)
     ax.set_xlabel("start error (mm and deg)")
-    ax.set_ylabel(f"bone-frames within {CAPTURE_MM:g} mm / {CAPTURE_DEG:g} deg (%)")
+    ax.set_ylabel(f"bone-frames within {SUCCESS_MM:g} mm / {SUCCESS_DEG:g} deg (%)")
     ax.set_ylim(-3, 103)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -211,6 +225,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--trial", action="append", default=None, help="trial folder (repeat)")
     parser.add_argument("--binning", type=int, default=4, help="detector binning (4: 672 px)")
     parser.add_argument("--frames", type=int, default=None, help="first N frames only")
+    parser.add_argument("--frame", type=int, action="append", default=None,
+                        help="this frame only (repeat; overrides --frames)")
     parser.add_argument("--cone", type=float, default=45.0,
                         help="orientations searched around the starts' group pose, deg")
     parser.add_argument("--orientation-deg", type=float, default=45.0,
@@ -232,13 +248,15 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         overrides = {}
         paths = [Path(p) for p in args.trial] if args.trial else [
-            _trial("spine4-static", args.binning, None), _trial("single-L1", args.binning, None)]
+            _trial("spine4-static-real", args.binning, None),
+            _trial("single-L1", args.binning, None)]
         n = args.frames
     from concurrent.futures import ProcessPoolExecutor
 
     from fluorotrack.io.trial import load_trial
 
-    plan = [(path, list(range(load_trial(path).n_frames if n is None else n)), levels,
+    plan = [(path, args.frame or list(range(load_trial(path).n_frames if n is None else n)),
+             levels,
              args.cone, args.orientation_deg, args.seed, args.rotation_samples, overrides)
             for path in paths]
     if args.jobs > 1 and len(plan) > 1:

@@ -78,8 +78,39 @@ class CoarseView:
         return self.gx.shape  # type: ignore[return-value]
 
 
-def body_mask(image: np.ndarray, erode_px: int, min_area_px: float = 0.0
-              ) -> np.ndarray | None:
+def field_of_view(image: np.ndarray, *, tolerance: float = 0.03, min_fraction: float = 0.02
+                  ) -> np.ndarray | None:
+    """Return the image intensifier's field of view where the frame shows a dark surround.
+
+    An image intensifier's circular field is black outside (no X-rays reach it): in an
+    attenuation image (bone bright) that is the brightest, flat region of the frame. It is
+    taken to be present when the pixels within ``tolerance`` of the brightest value that are
+    connected to the image's corners cover 3 or 4 of the corners and at least
+    ``min_fraction`` of the image; the field is everything else. Without the mask the
+    circle's rim is the strongest edge of the view and outscores every bone.
+
+    Returns
+    -------
+    (h, w) uint8 ndarray or None
+        1 inside the field.
+    """
+    lo, hi = float(image.min()), float(image.max())
+    if hi <= lo:
+        return None
+    bright = (image >= hi - tolerance * (hi - lo)).astype(np.uint8)
+    _, labels = cv2.connectedComponents(bright, connectivity=8)
+    corners = [int(labels[y, x]) for y in (0, -1) for x in (0, -1)]
+    corner_labels = sorted({k for k in corners if k > 0})
+    if sum(k > 0 for k in corners) < 3:
+        return None
+    outside = np.isin(labels, corner_labels)
+    if float(outside.mean()) < min_fraction:
+        return None
+    return (~outside).astype(np.uint8)
+
+
+def body_mask(image: np.ndarray, erode_px: int, min_area_px: float = 0.0,
+              inside: np.ndarray | None = None) -> np.ndarray | None:
     """Pixels of the subject, eroded, where the image also shows air; None where it does not.
 
     Air is taken to be present when at least 5 % of the pixels lie within 3 % of the
@@ -87,12 +118,20 @@ def body_mask(image: np.ndarray, erode_px: int, min_area_px: float = 0.0
     subject is then what Otsu's threshold puts above the air, eroded by ``erode_px`` so
     that the strong skin-to-air edge does not count as a bone edge. A subject smaller than
     ``min_area_px`` is taken to be the bones alone (no soft tissue around them): None.
+    ``inside`` (1 = in the field of view, :func:`field_of_view`) restricts all of this to
+    the field; the subject mask is 0 outside it.
     """
-    lo, hi = float(image.min()), float(image.max())
-    if hi <= lo or np.mean(image <= lo + 0.03 * (hi - lo)) < 0.05:
+    field = np.ones(image.shape, bool) if inside is None else inside.astype(bool)
+    values = image[field]
+    if values.size == 0:
         return None
-    u8 = np.round(255.0 * (image - lo) / (hi - lo)).astype(np.uint8)
-    _, mask = cv2.threshold(u8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    lo, hi = float(values.min()), float(values.max())
+    if hi <= lo or np.mean(values <= lo + 0.03 * (hi - lo)) < 0.05:
+        return None
+    u8 = np.round(255.0 * np.clip((image - lo) / (hi - lo), 0.0, 1.0)).astype(np.uint8)
+    level, _ = cv2.threshold(u8[field].reshape(-1, 1), 0, 1,
+                             cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    mask = ((u8 > level) & field).astype(np.uint8)
     if float(mask.sum()) < min_area_px:
         return None
     if erode_px > 0:
@@ -126,16 +165,27 @@ def coarse_view(name: str, camera: Camera, attenuation: np.ndarray, factor: floa
     Returns
     -------
     CoarseView
+        Where the frame shows an image intensifier's dark surround (:func:`field_of_view`),
+        the gradients outside the field and within ``3 + 2 sigma`` px of its rim are 0
+        whatever ``mask_erode_px`` says.
     """
     image = np.asarray(attenuation, dtype=np.float32)
     h, w = image.shape
     factor = max(float(factor), 1.0)
     size = (max(int(round(w / factor)), 16), max(int(round(h / factor)), 16))
     small = cv2.resize(image, size, interpolation=cv2.INTER_AREA) if factor > 1 else image
+    field = field_of_view(small)
+    if field is not None:
+        small = np.where(field > 0, small, np.float32(np.median(small[field > 0])))
     if sigma > 0:
         small = cv2.GaussianBlur(small, (0, 0), sigmaX=sigma, sigmaY=sigma)
     gx, gy = _sobel(small)
-    mask = body_mask(small, mask_erode_px, mask_min_area_px) if mask_erode_px >= 0 else None
+    mask = body_mask(small, mask_erode_px, mask_min_area_px, inside=field) \
+        if mask_erode_px >= 0 else None
+    if field is not None:
+        rim = int(np.ceil(3.0 + 2.0 * sigma))
+        inner = cv2.erode(field, np.ones((2 * rim + 1, 2 * rim + 1), np.uint8))
+        mask = inner.astype(np.float32) if mask is None else mask * inner
     if mask is not None:
         gx, gy = gx * mask, gy * mask
     P = scaled_projection(camera.P, w / size[0], h / size[1])
@@ -228,17 +278,54 @@ class ShiftMap:
 
     def peaks(self, count: int, radius: int) -> np.ndarray:
         """Return the ``count`` best local maxima, ``radius`` px apart, as shifts (u, v)."""
-        size = 2 * max(int(radius), 1) + 1
+        radius = max(int(radius), 1)
+        size = 2 * radius + 1
         local = self.ncc >= cv2.dilate(self.ncc, np.ones((size, size), np.uint8))
         ys, xs = np.nonzero(local)
-        order = np.argsort(-self.ncc[ys, xs])[:count]
-        return np.stack([xs[order] - self.x0, ys[order] - self.y0], axis=1).astype(np.float64)
+        chosen: list[tuple[int, int]] = []
+        for i in np.argsort(-self.ncc[ys, xs]):  # a plateau gives one peak, not many
+            if all(max(abs(xs[i] - x), abs(ys[i] - y)) > radius for x, y in chosen):
+                chosen.append((int(xs[i]), int(ys[i])))
+                if len(chosen) >= count:
+                    break
+        xy = np.array(chosen, dtype=np.float64).reshape(-1, 2)
+        return xy - np.array([self.x0, self.y0], dtype=np.float64)
+
+
+def floored_ncc(image: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """Normalised cross-correlation at every shift, the window's energy floored at the median's.
+
+    As OpenCV's ``TM_CCOEFF_NORMED`` (the template's top-left corner at each pixel), except
+    that a window whose variance is below the median window variance of the image is
+    normalised by the median: a window of air or of a masked region holds almost no
+    gradient, and the plain normalisation would score a few matching pixels there as highly
+    as a whole matching bone.
+    """
+    t = template.astype(np.float32) - np.float32(template.mean())
+    t_norm = float(np.sqrt(np.dot(t.ravel(), t.ravel())))
+    num = cv2.matchTemplate(image, t, cv2.TM_CCORR).astype(np.float64)
+    th, tw = template.shape
+    h, w = num.shape
+    s1 = cv2.integral(image, sdepth=cv2.CV_64F)
+    s2 = cv2.integral(np.square(image, dtype=np.float32), sdepth=cv2.CV_64F)
+
+    def window(s: np.ndarray) -> np.ndarray:
+        return s[th:th + h, tw:tw + w] - s[:h, tw:tw + w] - s[th:th + h, :w] + s[:h, :w]
+
+    var = np.maximum(window(s2) - window(s1) ** 2 / (th * tw), 0.0)
+    positive = var[var > 0]
+    floor = float(np.median(positive)) if positive.size else 0.0
+    den = t_norm * np.sqrt(np.maximum(var, floor))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(den > 0, num / den, 0.0)
+    return out.astype(np.float32)
 
 
 def shift_map(view: CoarseView, template: np.ndarray, roi: Roi) -> ShiftMap | None:
     """Correlate a rendered template (over ``roi``) with the view at every shift.
 
-    Returns None when the template is as large as the image or has no gradient.
+    The correlation of each derivative is :func:`floored_ncc`. Returns None when the
+    template is as large as the image or has no gradient.
     """
     h, w = view.shape
     if template.shape[0] >= h or template.shape[1] >= w:
@@ -246,8 +333,7 @@ def shift_map(view: CoarseView, template: np.ndarray, roi: Roi) -> ShiftMap | No
     tgx, tgy = _sobel(template)
     if not np.any(tgx) or not np.any(tgy):
         return None
-    ncc = 0.5 * (cv2.matchTemplate(view.gx, tgx, cv2.TM_CCOEFF_NORMED)
-                 + cv2.matchTemplate(view.gy, tgy, cv2.TM_CCOEFF_NORMED))
+    ncc = 0.5 * (floored_ncc(view.gx, tgx) + floored_ncc(view.gy, tgy))
     return ShiftMap(np.nan_to_num(ncc, nan=-1.0), roi.x0, roi.y0)
 
 

@@ -21,6 +21,7 @@ from fluorotrack.geometry.rigid_fit import fit_rigid
 from fluorotrack.geometry.transforms import compose
 from fluorotrack.geometry.triangulation import triangulate
 from fluorotrack.initialization.coarse import CoarseView, coarse_views, group_roi, view_score
+from fluorotrack.initialization.drr_choice import choose_with_drr, sub_registrar, uses_drr
 from fluorotrack.initialization.search import (
     BoneGroup,
     Candidate,
@@ -169,10 +170,14 @@ def _bone_margins(views: Mapping[str, CoarseView], group: BoneGroup, best: Candi
 
 
 def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
-                 options: InitOptions, reference: np.ndarray | None = None
+                 options: InitOptions, reference: np.ndarray | None = None, *,
+                 frame: int | None = None
                  ) -> tuple[Candidate, list[np.ndarray], dict[str, float], dict[str, Any],
                             dict[str, float]]:
     """Run the group search: scan, coarse and fine refinement of the group, then of each bone.
+
+    Where the registrar uses ``drr``, the ``drr_candidates`` best distinct finalists are
+    refined against it and the best there is the group's pose (:mod:`~.drr_choice`).
 
     Returns
     -------
@@ -206,8 +211,16 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     finals = sorted((refine_candidate(fine, group, c, 2.0 * options.fine_mm, options)
                      for c in refined[: options.fine_candidates]), key=lambda c: -c.score)
     best = finals[0]
-    alternatives = distinct_alternatives(best, finals[1:] + refined[options.fine_candidates:],
-                                         group)
+    ranked = finals + refined[options.fine_candidates:]
+    by_drr: list[Candidate] = []
+    t_drr = time.perf_counter()
+    if options.drr_candidates > 0 and uses_drr(registrar):
+        best, by_drr = choose_with_drr(
+            sub_registrar(registrar, group.names), images, group, ranked,
+            count=options.drr_candidates, step_mm=2.0 * options.fine_mm,
+            max_evaluations=options.drr_evaluations, frame=frame)
+    t_drr = time.perf_counter() - t_drr
+    alternatives = distinct_alternatives(best, ranked, group)
     confidence = _bone_margins(fine, group, best, alternatives)
     t3 = time.perf_counter()
     bones = refine_bones(fine, group, best.tf_world_group, 2.0 * options.fine_mm, options)
@@ -217,10 +230,13 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
         "scan_scores": [c.score for c in found],
         "coarse_scores": [c.score for c in refined],
         "fine_scores": [c.score for c in finals],
+        "drr_scores": [c.score for c in by_drr],
         "evaluations": int(sum(c.evaluations for c in refined)
-                           + sum(c.evaluations for c in finals)),
+                           + sum(c.evaluations for c in finals)
+                           + sum(c.evaluations for c in by_drr)),
     }
-    seconds = {"scan": t1 - t0, "coarse": t2 - t1, "fine": t3 - t2, "bones": t4 - t3}
+    seconds = {"scan": t1 - t0, "coarse": t2 - t1, "fine": t3 - t2 - t_drr, "drr": t_drr,
+               "bones": t4 - t3}
     return best, bones, confidence, record, seconds
 
 
@@ -277,7 +293,7 @@ def find_poses(
         for part in parts:
             _, bones, conf, rec, sec = search_group(
                 registrar, images, part, options,
-                None if prior is None or len(parts) > 1 else prior)
+                None if prior is None or len(parts) > 1 else prior, frame=frame)
             starts.update(zip(part.names, bones, strict=True))
             confidence.update(conf)
             record = rec if len(parts) == 1 else {**record, ",".join(part.names): rec}

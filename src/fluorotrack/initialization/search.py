@@ -64,6 +64,11 @@ class InitOptions:
         Best 3-D positions kept per orientation (5 mm apart).
     candidates : int
         Distinct poses refined at the coarse scale.
+    per_position : int
+        Of those, at most this many (orientations 15 deg apart) with centres within 10 mm
+        of each other: one place of the image matched at many orientations would otherwise
+        fill the list (on spine4-static-real the column moved about 100 mm, at a dozen
+        orientations, filled it and the truth's place was never refined).
     fine_candidates : int
         Of those, refined again at ``fine_mm``.
     max_evaluations : int
@@ -72,6 +77,13 @@ class InitOptions:
         The subject's outline (where the views show air around it) is eroded by this much
         and image gradients outside are ignored, so that the skin edge is not taken for a
         bone's (:func:`~.coarse.body_mask`); negative: no mask.
+    drr_candidates : int
+        Where the registration uses ``drr`` (every bone has a CT volume): this many best
+        distinct finalists are refined again on the group's 6 parameters against the
+        ``drr`` similarity (coarse level) and the best there is chosen
+        (:mod:`~.drr_choice`); 0: the path-length score alone chooses.
+    drr_evaluations : int
+        Nelder-Mead evaluations of each of those refinements.
     arrangement : str
         ``"meshes"``: the meshes are in one CT's coordinates (rest poses identity);
         ``"initial"``: the trial's ``initial_pose`` of every bone gives the arrangement;
@@ -86,9 +98,12 @@ class InitOptions:
     peaks: int = 8
     positions: int = 3
     candidates: int = 12
+    per_position: int = 2
     fine_candidates: int = 3
     max_evaluations: int = 300
     mask_mm: float = 8.0
+    drr_candidates: int = 3
+    drr_evaluations: int = 150
     arrangement: str = "meshes"
 
     def __post_init__(self) -> None:
@@ -98,9 +113,13 @@ class InitOptions:
             raise ValueError(f"arrangement: {self.arrangement!r} is not 'meshes', 'initial' "
                              "or 'separate'")
         for name in ("rotation_samples", "peaks", "positions", "candidates", "fine_candidates",
-                     "max_evaluations"):
+                     "max_evaluations", "per_position"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: must be at least 1")
+            setattr(self, name, int(getattr(self, name)))
+        for name in ("drr_candidates", "drr_evaluations"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name}: must be 0 or more")
             setattr(self, name, int(getattr(self, name)))
         for name in ("coarse_mm", "fine_mm"):
             if not float(getattr(self, name)) > 0:
@@ -275,7 +294,8 @@ def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
     Returns
     -------
     list of Candidate
-        At most ``options.candidates``, no two within 10 mm and 15 deg of each other.
+        At most ``options.candidates``, no two within 10 mm and 15 deg of each other and at
+        most ``options.per_position`` with centres within 10 mm.
     """
     view_list = list(views.values())
     if len(view_list) < 2:
@@ -291,8 +311,12 @@ def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
     found.sort(key=lambda c: -c.score)
     kept: list[Candidate] = []
     for cand in found:
-        if all(_distinct(cand.tf_world_group, k.tf_world_group, group, mm=10.0, deg=15.0)
-               for k in kept):
+        here = group.centre_world(cand.tf_world_group)
+        near = [k for k in kept
+                if np.linalg.norm(group.centre_world(k.tf_world_group) - here) <= 10.0]
+        if len(near) < options.per_position and all(
+                _distinct(cand.tf_world_group, k.tf_world_group, group, mm=10.0, deg=15.0)
+                for k in near):
             kept.append(cand)
         if len(kept) >= options.candidates:
             break
