@@ -216,20 +216,25 @@ def plant_trial(src: Path, dst: Path, *, blank: tuple[int, ...], occluded: str,
 
 
 def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded: str,
-                  occluded_frames: tuple[int, ...], pad: int) -> dict:
+                  occluded_frames: tuple[int, ...], pad: int, predictor: str | None = None,
+                  recovery: str | None = None) -> dict:
     """Track a planted copy of a trial; report what was flagged, recovered and lost."""
     from fluorotrack.evaluation.errors import compute_errors
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
     from fluorotrack.io.trial import load_trial
-    from fluorotrack.tracking.loop import Tracker, frame_order
+    from fluorotrack.tracking.loop import Tracker, TrackingOptions, frame_order
 
     planted = plant_trial(folder, folder.parent / f"{folder.name}-planted", blank=blank,
                           occluded=occluded, occluded_frames=occluded_frames, pad=pad)
     trial = load_trial(planted)
-    out = planted / "track"
+    options = TrackingOptions.from_mapping({
+        **(trial.options or {}).get("tracking", {}),
+        **({"predictor": predictor} if predictor else {}),
+        **({"recovery": recovery} if recovery else {})})
+    out = planted / f"track-{options.predictor}-{options.recovery}"
     t0 = time.perf_counter()
-    summary = Tracker(trial).run(out, frame_order(0, min(frames, trial.n_frames)),
-                                 overwrite=True)
+    summary = Tracker(trial, options=options).run(
+        out, frame_order(0, min(frames, trial.n_frames)), overwrite=True)
     truth = poses_by_bone(read_poses_csv(trial.truth))
     result = poses_by_bone(read_poses_csv(out / "poses.csv"))
     anat = {b.name: b.tf_model_anat for b in trial.load_bones().values()}
@@ -238,7 +243,8 @@ def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded
                   for b in summary.failed_frames}
     lost = {b: sorted(set(summary.failed_frames[b]) - planted_at[b]) for b in planted_at}
     missed = {b: sorted(planted_at[b] - set(summary.flagged_frames[b])) for b in planted_at}
-    return {"frames": summary.frames, "blank": list(blank), "occluded": occluded,
+    return {"frames": summary.frames, "predictor": options.predictor,
+            "recovery": options.recovery, "blank": list(blank), "occluded": occluded,
             "occluded_frames": list(occluded_frames), "outcome": summary.outcome(),
             "planted_not_flagged": missed, "failed_beyond_planted": lost,
             "errors": _errors_per_frame(table), "seconds_per_frame":
@@ -275,6 +281,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--blank", default="6,12,18")
     parser.add_argument("--occluded", default="L1")
     parser.add_argument("--occluded-frames", default="8:13")
+    parser.add_argument("--predictor", default=None, help="of the planted run")
+    parser.add_argument("--recovery", default=None, help="of the planted run")
     args = parser.parse_args(argv)
     if args.smoke:  # the trial of bench_track's smoke run
         args.preset, args.binning, args.frames, args.reference = "spine4-fast", 16, 2, 1
@@ -290,7 +298,8 @@ def main(argv: list[str] | None = None) -> dict:
         result["planted_run"] = track_planted(
             folder, frames=args.track_planted,
             blank=tuple(int(v) for v in args.blank.split(",")), occluded=args.occluded,
-            occluded_frames=tuple(range(a, b)), pad=args.occluder_px)
+            occluded_frames=tuple(range(a, b)), pad=args.occluder_px,
+            predictor=args.predictor, recovery=args.recovery)
         print(json.dumps({k: v for k, v in result["planted_run"].items() if k != "errors"}),
               file=sys.stderr)
     print(f"\n{args.preset} (binning {args.binning}), {result['frames_judged']} frames judged",

@@ -63,3 +63,30 @@ def test_both_directions_merge_and_resume_identically(trial_factory, tmp_path):
     Tracker(trial).run(single, [0, 1])
     with pytest.raises(InputError, match="one-direction run"):
         track_both(Tracker(trial), single, 0, 2)
+
+
+class _Killed(Exception):
+    pass
+
+
+def test_both_directions_interrupted_in_the_backward_run_resume_identically(
+        trial_factory, tmp_path):
+    folder, _ = trial_factory(16)
+    trial = load_trial(folder)
+    full = tmp_path / "full"
+    track_both(Tracker(trial), full, 0, 5)
+    seen = []
+
+    def stop(rec):
+        seen.append(rec["frame"])
+        if len(seen) == 7:  # the forward run's 5 frames, then two backward frames
+            raise _Killed
+
+    cut = tmp_path / "cut"
+    with pytest.raises(_Killed):
+        track_both(Tracker(trial), cut, 0, 5, on_frame=stop)
+    assert not (cut / "poses.csv").exists()
+    summary = track_both(Tracker(trial), cut, 0, 5, resume=True)
+    assert summary.resumed == 7
+    for name in ("poses.csv", "directions.json", "forward/poses.csv", "backward/poses.csv"):
+        assert (cut / name).read_bytes() == (full / name).read_bytes(), name

@@ -109,3 +109,16 @@ def test_a_diverged_frame_is_flagged_and_recovered(trial_factory, tmp_path):
     again = Tracker(trial, registrar=registrar, options=tracker.options).run(
         tmp_path, frame_order(0, 8), resume=True)
     assert again.resumed == 8 and again.recovered_frames == summary.recovered_frames
+    # interrupted before the recovered frame, then resumed: the same bytes
+    cut = tmp_path / "cut"
+
+    def stop_at_3(rec):
+        if rec["frame"] == 3 and not rec.get("resumed"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        Tracker(trial, registrar=_DivergingRegistrar(registrar._inner, frames=(5,)),
+                options=tracker.options).run(cut, frame_order(0, 8), on_frame=stop_at_3)
+    Tracker(trial, registrar=_DivergingRegistrar(registrar._inner, frames=(5,)),
+            options=tracker.options).run(cut, frame_order(0, 8), resume=True)
+    assert (cut / "poses.csv").read_bytes() == (tmp_path / "poses.csv").read_bytes()
