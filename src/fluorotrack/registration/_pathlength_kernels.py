@@ -135,3 +135,60 @@ def correlate_rows_adjoint(grad: np.ndarray, kernel: np.ndarray) -> np.ndarray:
             for j in range(w):
                 out[m, j] += k * grad[i, j]
     return out
+
+
+@numba.njit(cache=True)
+def correlate_cols_adjoint(grad: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """:func:`correlate_rows_adjoint` along axis 1 (the columns), without a transpose."""
+    h, n = grad.shape
+    c = kernel.shape[0] // 2
+    out = np.zeros((h, n))
+    index = np.empty((n, kernel.shape[0]), dtype=np.int64)
+    for j in range(n):
+        for t in range(kernel.shape[0]):
+            index[j, t] = _reflect_101(j + t - c, n)
+    for i in range(h):
+        for j in range(n):
+            g = grad[i, j]
+            for t in range(kernel.shape[0]):
+                out[i, index[j, t]] += kernel[t] * g
+    return out
+
+
+@numba.njit(cache=True)
+def correlation(a: np.ndarray, norm_a: float, part: np.ndarray, scale: float,
+                d_part: np.ndarray) -> float:
+    """Pearson correlation of a centred frame part with a rendered part, and its derivative.
+
+    Returns ``r = a . p / (norm_a |p|)`` with ``p = part - mean(part)`` (0 when either norm
+    is 0) and, when ``scale != 0``, adds ``scale * dr/d part`` (centred) to ``d_part``.
+    """
+    n = part.size
+    flat = part.ravel()
+    fa = a.ravel()
+    mean = 0.0
+    for k in range(n):
+        mean += flat[k]
+    mean /= n
+    pp = 0.0
+    ap = 0.0
+    for k in range(n):
+        p = flat[k] - mean
+        pp += p * p
+        ap += fa[k] * p
+    if norm_a <= 0.0 or pp <= 0.0:
+        return 0.0
+    norm_p = np.sqrt(pp)
+    r = ap / (norm_a * norm_p)
+    if scale == 0.0:
+        return r
+    out = d_part.ravel()
+    ca = scale / (norm_a * norm_p)
+    cp = scale * r / pp
+    shift = 0.0
+    for k in range(n):
+        shift += ca * fa[k] - cp * (flat[k] - mean)
+    shift /= n
+    for k in range(n):
+        out[k] += ca * fa[k] - cp * (flat[k] - mean) - shift
+    return r

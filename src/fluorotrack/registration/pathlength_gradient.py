@@ -87,8 +87,7 @@ def _separable(image: np.ndarray, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
 
 def _separable_adjoint(grad: np.ndarray, kx: np.ndarray, ky: np.ndarray) -> np.ndarray:
     rows = _pathlength_kernels.correlate_rows_adjoint(np.ascontiguousarray(grad), ky)
-    cols = _pathlength_kernels.correlate_rows_adjoint(np.ascontiguousarray(rows.T), kx)
-    return cols.T
+    return _pathlength_kernels.correlate_cols_adjoint(rows, kx)
 
 
 def _part_kernels(measure: str) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -196,19 +195,14 @@ class PathLengthTerm:
                                    np.ascontiguousarray(depth[faces]), roi.x0, roi.y0, image)
         frame_parts = self._frame_parts[i][c]
         total = 0.0
+        scale = 1.0 / len(frame_parts) if grad is not None else 0.0
         d_parts = []
         for part, (a, na) in zip(render_parts(image, sim.sigma, sim.measure), frame_parts,
                                  strict=True):
-            p = part - part.mean()
-            norm_p = float(np.sqrt(np.sum(p * p)))
-            if na <= 0 or norm_p <= 0:
-                d_parts.append(np.zeros_like(p))
-                continue
-            r = float(np.sum(a * p)) / (na * norm_p)
-            total += r
-            if grad is not None:
-                d_part = (a / na - r * p / norm_p) / (norm_p * len(frame_parts))
-                d_parts.append(d_part - d_part.mean())
+            d_part = np.zeros_like(part)
+            total += _pathlength_kernels.correlation(a, na, np.ascontiguousarray(part), scale,
+                                                     d_part)
+            d_parts.append(d_part)
         weights = None
         if grad is not None:
             weights = parts_adjoint(d_parts, sim.sigma, sim.measure)
