@@ -180,3 +180,29 @@ def test_penalty_gradient_matches_central_differences(overlapping, phantoms):
         numeric = central_differences(term, poses, [a, b, c], 1e-6)
         assert_gradient_close(grad, numeric)
         assert not np.any(grad[2])
+
+
+def test_slope_limit_scales_only_the_corners_position_gradient():
+    from fluorotrack.registration._pathlength_kernels import path_length_adjoint
+
+    uv = np.array([[2.0, 2.0], [30.0, 4.0], [6.0, 25.0]])
+    depth = np.array([0.0, 40.0, 5.0])  # a steep plane: |grad z| > 1 mm per px
+    faces = np.array([[0, 1, 2]])
+    weights = np.ones((32, 32))
+    exact, limited = np.zeros((3, 3)), np.zeros((3, 3))
+    path_length_adjoint(uv, depth, faces, 0, 0, weights, exact)
+    path_length_adjoint(uv, depth, faces, 0, 0, weights, limited, 0.5)
+    m = np.array([uv[0] - uv[2], uv[1] - uv[2]])
+    slope = np.linalg.norm(np.linalg.solve(m, depth[:2] - depth[2]))
+    assert slope > 0.5
+    np.testing.assert_allclose(limited[:, :2], exact[:, :2] * 0.5 / slope, rtol=1e-12)
+    np.testing.assert_array_equal(limited[:, 2], exact[:, 2])
+
+
+def test_tilt_limited_term_keeps_the_value(cameras, two_bones, attenuation):
+    sim = PathLengthSimilarity(attenuation, cameras, list(two_bones), [np.eye(4)] * 2)
+    poses = [np.eye(4), np.eye(4)]
+    v_exact, g_exact = PathLengthTerm(sim).value_and_grad(poses)
+    v_tilt, g_tilt = PathLengthTerm(sim, max_tilt_deg=80.0).value_and_grad(poses)
+    assert v_tilt == v_exact
+    assert np.all(np.isfinite(g_tilt)) and np.any(g_tilt != g_exact)

@@ -15,7 +15,7 @@ import numpy as np
 @numba.njit(cache=True)
 def path_length_adjoint(
     uv: np.ndarray, depth: np.ndarray, faces: np.ndarray, x0: int, y0: int,
-    weights: np.ndarray, out: np.ndarray,
+    weights: np.ndarray, out: np.ndarray, max_slope: float = np.inf,
 ) -> None:
     """Accumulate d(sum weights * T)/d(u, v, depth) of every vertex into ``out``.
 
@@ -39,6 +39,9 @@ def path_length_adjoint(
         d(value)/dT at every pixel of the ROI.
     out : (N, 3) array of float64
         Accumulator of (d/du, d/dv, d/d depth) per vertex, modified in place.
+    max_slope : float, optional
+        Largest ``|grad z|`` (depth per pixel) used for the corners' positions: a steeper
+        (near edge-on) triangle's plane gradient is scaled down to it (``inf``: exact).
     """
     height, width = weights.shape
     for m in range(faces.shape[0]):
@@ -82,6 +85,10 @@ def path_length_adjoint(
         dbc = depth[ib] - depth[ic]
         gx = ((by - cy) * dac - (ay - cy) * dbc) * inv
         gy = ((ax - cx) * dbc - (bx - cx) * dac) * inv
+        slope = np.sqrt(gx * gx + gy * gy)
+        if slope > max_slope:
+            gx *= max_slope / slope
+            gy *= max_slope / slope
         out[ia, 0] -= sign * sa * gx
         out[ia, 1] -= sign * sa * gy
         out[ia, 2] += sign * sa

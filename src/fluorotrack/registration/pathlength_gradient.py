@@ -41,6 +41,10 @@ from fluorotrack.registration import _kernels, _pathlength_kernels
 from fluorotrack.registration.contours import project
 from fluorotrack.registration.similarity import PathLengthSimilarity
 
+#: ``max_tilt_deg`` of the terms the solver uses (:class:`PathLengthTerm`): the exact
+#: gradient's spikes at edge-on triangles stop L-BFGS-B's line search at its first step.
+SOLVER_MAX_TILT_DEG = 85.0
+
 
 def has_gradient(similarity: PathLengthSimilarity) -> bool:
     """Return whether :class:`PathLengthTerm` can differentiate this similarity.
@@ -156,14 +160,22 @@ class PathLengthTerm:
     bones : sequence of int, optional
         Indices of the bones this term scores (default all); the others get zero
         gradient rows.
+    max_tilt_deg : float, optional
+        None (default): the exact gradient. Else a triangle tilted more than this from
+        the image plane (near edge-on, at the silhouette) moves its corners with the depth
+        slope of this tilt instead of its own: its exact slope is large but holds only
+        while a pixel centre stays inside the thin triangle, so the exact gradient has
+        spikes that mislead a line search (docs/registration.md).
     """
 
     def __init__(self, similarity: PathLengthSimilarity,
-                 bones: Sequence[int] | None = None) -> None:
+                 bones: Sequence[int] | None = None, *,
+                 max_tilt_deg: float | None = None) -> None:
         if not has_gradient(similarity):
             raise ValueError("PathLengthTerm: the two-density model (shell_mm > 0) has no "
                              "analytic gradient; use finite differences")
         self.similarity = similarity
+        self.max_tilt_deg = max_tilt_deg
         self.n_bones = len(similarity.bones)
         self.bones = list(range(self.n_bones)) if bones is None else [int(b) for b in bones]
         self._frame_parts = []
@@ -219,10 +231,16 @@ class PathLengthTerm:
         roi = sim.views[i][c].roi
         P = sim._P[c]
         per_vertex = np.zeros((len(pts), 3))
+        max_slope = np.inf
+        if self.max_tilt_deg is not None:
+            # focal length (px) of P = s K [R | t]: |P_0 x P_2| / |P_2|^2
+            focal = np.linalg.norm(np.cross(P[0, :3], P[2, :3])) / np.dot(P[2, :3], P[2, :3])
+            mm_per_px = float(np.mean(dist)) / focal
+            max_slope = np.tan(np.radians(self.max_tilt_deg)) * mm_per_px
         _pathlength_kernels.path_length_adjoint(
             np.ascontiguousarray(uv), np.ascontiguousarray(dist - dist.mean()),
             np.ascontiguousarray(bone.faces, dtype=np.int64), roi.x0, roi.y0,
-            np.ascontiguousarray(weights), per_vertex,
+            np.ascontiguousarray(weights), per_vertex, max_slope,
         )
         g_depth = per_vertex[:, 2] - per_vertex[:, 2].mean()  # the depths are centred
         w = pts @ P[2, :3] + P[2, 3]
