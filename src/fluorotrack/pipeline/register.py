@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -166,6 +167,33 @@ def register_fingerprint(trial: Any, frames: list[int], reg_options: Any,
                              code=source_hash("fluorotrack.registration.solve"))
 
 
+def register_frame(registrar: Any, trial: Any, frame: int,
+                   initial: Mapping[str, np.ndarray]) -> Any:
+    """Register every bone of one frame of ``trial`` from ``initial``.
+
+    The step of :func:`register_trial` for one frame, also the viewer's "register from
+    here".
+
+    Parameters
+    ----------
+    registrar : FrameRegistrar
+        Built for ``trial`` (e.g. by :func:`~fluorotrack.registration.solve.registrar_from_trial`
+        or :func:`fluorotrack.pipeline.track.tracking_registrar`).
+    trial : Trial
+        The loaded trial (its images).
+    frame : int
+        Frame index.
+    initial : mapping of str to (4, 4) array
+        Starting pose of every bone.
+
+    Returns
+    -------
+    FrameResult
+    """
+    prepared = registrar.prepare(trial.read_frame(frame), frame=frame)
+    return registrar.register(prepared, dict(initial), frame=frame)
+
+
 def register_trial(
     trial_path: str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
@@ -211,8 +239,7 @@ def register_trial(
         reporter.progress("register", len(frames)) as advance,
     ):
         for f in frames:
-            prepared = registrar.prepare(trial.read_frame(f), frame=f)
-            res = registrar.register(prepared, initial[f], frame=f)
+            res = register_frame(registrar, trial, f, initial[f])
             rows.append(
                 PoseRow(f, b, res.poses[b], {"score": res.scores[b],
                                              "status": res.status_of(b)})

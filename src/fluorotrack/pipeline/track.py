@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -54,6 +55,22 @@ def initial_from(path: Path, frame: int, bones: list[str]) -> dict[str, Any]:
     return rows
 
 
+def tracking_registrar(trial: Any) -> Any:
+    """Return the registrar that :func:`track_frames` registers ``trial``'s frames with.
+
+    The trial's ``[registration]`` table on top of
+    :data:`~fluorotrack.registration.options.RECOMMENDED_SETTINGS` when it names no
+    similarity (:func:`fluorotrack.tracking.options.registration_table`); the viewer's
+    "register from here" uses it too.
+    """
+    from fluorotrack.registration.solve import RegistrationOptions, registrar_from_trial
+    from fluorotrack.tracking.loop import registration_table
+
+    options = RegistrationOptions.from_mapping(registration_table(trial),
+                                               source=f"{trial.path}: [registration]")
+    return registrar_from_trial(trial, options)
+
+
 def track_trial(
     trial_path: str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
@@ -80,11 +97,49 @@ def track_trial(
         :meth:`fluorotrack.tracking.loop.Tracker.run`'s summary (``to_json()``).
     """
     from fluorotrack.io.trial import load_trial
+
+    return track_frames(load_trial(trial_path), out_dir, options, reporter=reporter)
+
+
+def track_frames(
+    trial: Any,
+    out_dir: str | os.PathLike[str],
+    options: TrackOptions | None = None,
+    *,
+    frames: range | None = None,
+    initial: Mapping[str, Any] | None = None,
+    on_frame: Callable[[dict[str, Any]], None] | None = None,
+    reporter: Reporter = SILENT,
+) -> Any:
+    """Track a loaded trial: :func:`track_trial` and the viewer's "track from here".
+
+    Parameters
+    ----------
+    trial : Trial
+        The loaded trial.
+    out_dir : path-like
+        Output folder.
+    options : TrackOptions, optional
+    frames : range, optional
+        The frames to track (step 1), in place of ``options.frames``; visited backwards
+        when ``options.reverse``.
+    initial : mapping of str to (4, 4) array, optional
+        Starting poses of the first tracked frame, in place of ``options.initial`` and the
+        trial's ``initial_pose``.
+    on_frame : callable, optional
+        ``on_frame(record)`` after each frame is written (its ``frames.jsonl`` record); may
+        raise to stop the run.
+    reporter : Reporter
+        As :func:`track_trial`'s.
+
+    Returns
+    -------
+    TrackSummary
+    """
     from fluorotrack.tracking.loop import Tracker, TrackingOptions, frame_order, parse_frames
 
     options = options or TrackOptions()
     out = Path(out_dir)
-    trial = load_trial(trial_path)
     table = (trial.options or {}).get("tracking", {})
     tracking = TrackingOptions.from_mapping(table, source=f"{trial.path}: [tracking]")
     if options.predictor is not None:
@@ -95,22 +150,34 @@ def track_trial(
         raise InputError(f"--direction: {options.direction!r} is not one of "
                          f"{', '.join(DIRECTIONS)}")
     both = options.direction == "both"
-    start, stop = parse_frames(options.frames, trial.n_frames)
+    if frames is None:
+        start, stop = parse_frames(options.frames, trial.n_frames)
+    else:
+        start, stop = frames.start, frames.stop
     order = frame_order(start, stop,
                         reverse=options.reverse or options.direction == "backward")
     tracker = Tracker(trial, options=tracking)
-    initial = _starting_poses(trial, tracker, options, out, order, reporter)
+    if initial is None:
+        initial = _starting_poses(trial, tracker, options, out, order, reporter)
+    else:
+        initial = dict(initial)
     reporter.message(f"tracking {len(tracker.bones)} bone(s) through {len(order)} frame(s) of "
                      f"{trial.name} ({tracking.predictor} prediction) into {out_dir}")
+
+    def frame_done(record: dict[str, Any]) -> None:
+        advance(1)
+        if on_frame is not None:
+            on_frame(record)
+
     with reporter.progress("track", total=len(order) * (2 if both else 1)) as advance:
         if both:
             summary = track_both(tracker, out, start, stop, resume=options.resume,
                                  overwrite=options.overwrite, initial=initial,
-                                 on_frame=lambda rec: advance(1))
+                                 on_frame=frame_done)
         else:
             summary = tracker.run(out, order, resume=options.resume,
                                   overwrite=options.overwrite, initial=initial,
-                                  on_frame=lambda rec: advance(1))
+                                  on_frame=frame_done)
     stale = tracker.stale_lock
     if stale:
         reporter.message(f"[yellow]note:[/] took over the lock of a run that is gone (pid "

@@ -1,10 +1,12 @@
-"""The viewer's calls into registration and tracking ("register from here", "track from here").
+"""The viewer's runs of registration and tracking ("register from here", "track from here").
 
-This is the only viewer module that imports the registration and tracking layers, so that
-it can move onto ``fluorotrack.pipeline`` in one place. Both use the settings of
-``fluorotrack register`` / ``fluorotrack track``: the trial's ``[registration]`` and
-``[tracking]`` tables, on top of ``registration.solve.RECOMMENDED_SETTINGS`` when the
-trial chooses no similarity.
+The viewer calls the pipeline here, never the registration and tracking layers:
+:func:`fluorotrack.pipeline.register.register_frame` with
+:func:`fluorotrack.pipeline.track.tracking_registrar` (the registration settings of
+``fluorotrack track``: the trial's ``[registration]`` table on top of
+``registration.options.RECOMMENDED_SETTINGS`` when it names no similarity), and
+:func:`fluorotrack.pipeline.track.track_frames` (the trial's ``[tracking]`` table, as
+``fluorotrack track``).
 """
 
 from __future__ import annotations
@@ -16,21 +18,8 @@ from typing import Any
 import numpy as np
 
 from fluorotrack.io.poses import PoseRow, read_complete_frames
-from fluorotrack.registration.solve import (
-    RECOMMENDED_SETTINGS,
-    FrameRegistrar,
-    RegistrationOptions,
-    registrar_from_trial,
-)
-from fluorotrack.tracking.loop import Tracker, frame_order
-
-
-def registration_options(trial: Any) -> RegistrationOptions:
-    """Return the registration settings ``fluorotrack register`` uses for ``trial``."""
-    table = dict((trial.options or {}).get("registration", {}) or {})
-    if "similarity" not in table:
-        table = {**RECOMMENDED_SETTINGS, **table}
-    return RegistrationOptions.from_mapping(table, source=f"{trial.path}: [registration]")
+from fluorotrack.pipeline.register import register_frame
+from fluorotrack.pipeline.track import TrackOptions, track_frames, tracking_registrar
 
 
 class Computations:
@@ -44,13 +33,13 @@ class Computations:
 
     def __init__(self, trial: Any) -> None:
         self.trial = trial
-        self._registrar: FrameRegistrar | None = None
+        self._registrar: Any = None
 
     @property
-    def registrar(self) -> FrameRegistrar:
+    def registrar(self) -> Any:
         """The trial's registrar (built on first use: signed distance fields take a while)."""
         if self._registrar is None:
-            self._registrar = registrar_from_trial(self.trial, registration_options(self.trial))
+            self._registrar = tracking_registrar(self.trial)
         return self._registrar
 
     def register(self, frame: int, initial: Mapping[str, np.ndarray]) -> list[PoseRow]:
@@ -68,9 +57,7 @@ class Computations:
         list of PoseRow
             One row per bone with ``score`` and ``status`` (``ok`` / ``unconverged``).
         """
-        registrar = self.registrar
-        prepared = registrar.prepare(self.trial.read_frame(frame), frame=frame)
-        result = registrar.register(prepared, dict(initial), frame=frame)
+        result = register_frame(self.registrar, self.trial, frame, initial)
         return [PoseRow(frame, b, result.poses[b],
                         {"score": float(result.scores[b]), "status": result.status})
                 for b in result.poses]
@@ -108,13 +95,10 @@ class Computations:
         dict
             The run's summary (``TrackSummary.to_json()``).
         """
-        tracker = Tracker(self.trial)
         if reverse:
-            first = 0 if stop is None else int(stop)
-            order = frame_order(first, frame + 1, reverse=True)
+            frames = range(0 if stop is None else int(stop), frame + 1)
         else:
-            last = self.trial.n_frames - 1 if stop is None else int(stop)
-            order = frame_order(frame, last + 1)
+            frames = range(frame, (self.trial.n_frames - 1 if stop is None else int(stop)) + 1)
         poses_path = Path(out_dir) / "poses.csv"
 
         def forward(rec: dict[str, Any]) -> None:
@@ -124,6 +108,6 @@ class Computations:
             rows = [r for r in read_complete_frames(poses_path) if r.frame == k]
             on_rows(k, rows, rec)
 
-        summary = tracker.run(out_dir, order, overwrite=True, initial=dict(initial),
-                              on_frame=forward)
+        summary = track_frames(self.trial, out_dir, TrackOptions(reverse=reverse, overwrite=True),
+                               frames=frames, initial=initial, on_frame=forward)
         return summary.to_json()

@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from fluorotrack.io.frame_records import read_frame_records
 from fluorotrack.io.poses import POSES_HEADER, PoseRow, read_poses_csv, write_poses_csv
-from fluorotrack.tracking.output import read_frame_records
 
 #: Status of a pose set by hand in the viewer (documented in ``docs/conventions.md``).
 CORRECTED = "corrected"
