@@ -148,6 +148,62 @@ def _stats(values: list[float]) -> dict:
             "n": len(values)}
 
 
+def _http_timings(session: object, port: int, cameras: list[str], n: int, repeats: int
+                  ) -> tuple[list[float], list[int], list[float], list[float], list[float]]:
+    """Time the page's requests over HTTP: cold, packed sizes, cached, contours, 10 fps scrub."""
+    pages = _Pages(port, cameras)
+    pages.frame(0)  # warm-up: numba kernels, first encodes
+    cold, packed = [], []
+    for _ in range(repeats):
+        for k in range(n):
+            session.frames.clear()
+            ms, nbytes = pages.frame(k)
+            cold.append(ms)
+            packed.append(nbytes)
+    cached = []
+    for k in range(n):
+        pages.frame(k)  # fill the cache
+        cached.append(pages.frame(k)[0])
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=120)
+    t_contours = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        _get(conn, f"/api/frames/{k}/contours")
+        t_contours.append((time.perf_counter() - t0) * 1000.0)
+    conn.close()
+    session.frames.prefetch = 4
+    scrub = []
+    for _ in range(repeats):
+        session.frames.clear()
+        for k in range(n):
+            t0 = time.perf_counter()
+            scrub.append(pages.frame(k)[0])
+            time.sleep(max(0.0, 0.1 - (time.perf_counter() - t0)))
+    session.frames.prefetch = 0
+    pages.close()
+    return cold, packed, cached, t_contours, scrub
+
+
+def _overlay_timings(session: object, n: int) -> list[float]:
+    """Time the baseline: the report's overlay of both views of each frame, PNG-encoded."""
+    import cv2
+
+    from fluorotrack.report.overlays import overlay_frame
+
+    trial = session.trial
+    cameras = list(trial.cameras)
+    overlay = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        images = trial.read_frame(k)
+        poses = session.result.poses(k)
+        rgb = overlay_frame(images, trial.cameras, session.bones, poses, frame=k,
+                            max_view_px=max(trial.cameras[cameras[0]].width, 1))
+        cv2.imencode(".png", rgb)
+        overlay.append((time.perf_counter() - t0) * 1000.0)
+    return overlay
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="bench_view", description=__doc__)
     parser.add_argument("--smoke", action="store_true", help="examples/tiny-trial, 1 repeat")
@@ -155,7 +211,6 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
 
-    from fluorotrack.report.overlays import overlay_frame
     from fluorotrack.viewer.server import RunningServer
     from fluorotrack.viewer.session import ViewerSession
 
@@ -175,52 +230,14 @@ def main(argv: list[str] | None = None) -> dict:
         out: dict = {"trial": str(folder), "image_size": size, "frames": n,
                      "bones": len(session.bones)}
         with RunningServer(session) as server:
-            pages = _Pages(server.port, cameras)
-            pages.frame(0)  # warm-up: numba kernels, first encodes
-            cold, packed = [], []
-            for _ in range(repeats):
-                for k in range(n):
-                    session.frames.clear()
-                    ms, nbytes = pages.frame(k)
-                    cold.append(ms)
-                    packed.append(nbytes)
-            cached = []
-            for k in range(n):
-                pages.frame(k)  # fill the cache
-                cached.append(pages.frame(k)[0])
-            conn = http.client.HTTPConnection("127.0.0.1", server.port, timeout=120)
-            t_contours = []
-            for k in range(n):
-                t0 = time.perf_counter()
-                _get(conn, f"/api/frames/{k}/contours")
-                t_contours.append((time.perf_counter() - t0) * 1000.0)
-            conn.close()
-            session.frames.prefetch = 4
-            scrub = []
-            for _ in range(repeats):
-                session.frames.clear()
-                for k in range(n):
-                    t0 = time.perf_counter()
-                    scrub.append(pages.frame(k)[0])
-                    time.sleep(max(0.0, 0.1 - (time.perf_counter() - t0)))
-            session.frames.prefetch = 0
-            pages.close()
+            cold, packed, cached, t_contours, scrub = _http_timings(session, server.port,
+                                                                    cameras, n, repeats)
             if not args.smoke:
                 browser = _browser(session, server.url, n, repeats)
                 if browser is not None:
                     out.update(browser)
         session.close()
-        overlay = []
-        for k in range(n):
-            t0 = time.perf_counter()
-            images = trial.read_frame(k)
-            poses = session.result.poses(k)
-            rgb = overlay_frame(images, trial.cameras, session.bones, poses, frame=k,
-                                max_view_px=max(trial.cameras[cameras[0]].width, 1))
-            import cv2
-
-            cv2.imencode(".png", rgb)
-            overlay.append((time.perf_counter() - t0) * 1000.0)
+        overlay = _overlay_timings(session, n)
         out["cold"] = _stats(cold)
         out["scrub_10fps"] = _stats(scrub)
         out["cached"] = _stats(cached)
@@ -232,6 +249,12 @@ def main(argv: list[str] | None = None) -> dict:
         out["within_100ms_cold"] = bool(headline["median_ms"] <= 100.0)
     finally:
         shutil.rmtree(work, ignore_errors=True)
+    _print_table(out, size, n)
+    return out
+
+
+def _print_table(out: dict, size: str, n: int) -> None:
+    """Print the benchmark's table on stderr."""
     print(f"viewer, {size} px, {n} frames, {out['bones']} bones (ms: median / worst)",
           file=sys.stderr)
     for key in ("browser_cold", "browser_scrub", "cold", "scrub_10fps", "cached", "contours",
@@ -241,7 +264,6 @@ def main(argv: list[str] | None = None) -> dict:
                   file=sys.stderr)
     print(f"  packed contours {out['contours']['packed_kb']:.0f} kB per frame; cold / overlay "
           f"= {out['ratio_cold_to_overlay']:.2f}", file=sys.stderr)
-    return out
 
 
 if __name__ == "__main__":

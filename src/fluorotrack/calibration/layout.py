@@ -196,6 +196,72 @@ def _file(root: Path, rel: object, where: str) -> Path:
     return path
 
 
+def _bead_objects(path: Path, doc: Mapping[str, object],
+                  objects: Mapping[str, str | os.PathLike[str]] | None,
+                  scale: float) -> dict[str, BeadObject]:
+    """Read the ``[objects]`` of ``calibration.toml`` (and the overriding bead files), in mm."""
+    table = doc.get("objects", {})
+    if not isinstance(table, dict):
+        raise InputError(f"{path}: [objects] must be a table")
+    sources: dict[str, Path] = {}
+    for name, entry in table.items():
+        if not isinstance(entry, dict) or "beads" not in entry:
+            raise InputError(f"{path}: objects.{name} needs a beads = \"objects/...csv\" key")
+        sources[name] = _file(path.parent, entry["beads"], f"{path}: objects.{name}.beads")
+    for name, override in (objects or {}).items():
+        override = Path(override)
+        if not override.is_file():
+            raise InputError(f"{override}: bead file for object {name!r} does not exist")
+        sources[name] = override
+    bead_objects = {}
+    for name, src in sources.items():
+        pts, names = read_frame_spec(src)
+        if len(pts) == 0:
+            raise InputError(f"{src}: object {name!r} has no beads")
+        if len(set(names)) != len(names):
+            raise InputError(f"{src}: bead names must be unique")
+        bead_objects[name] = BeadObject(name, src, np.asarray(pts, float) * scale, list(names))
+    return bead_objects
+
+
+def _placements(path: Path, doc: Mapping[str, object], cams: list[str], file_cams: list[str],
+                bead_objects: Mapping[str, BeadObject]) -> list[Placement]:
+    """Read the ``[[placements]]`` of ``calibration.toml`` (images of the cameras ``cams``)."""
+    raw = doc.get("placements")
+    if not isinstance(raw, list) or not raw:
+        raise InputError(f"{path}: no [[placements]] (each image set of an object is one)")
+    placements: list[Placement] = []
+    seen: set[str] = set()
+    for k, entry in enumerate(raw):
+        where = f"{path}: placements[{k}]"
+        if not isinstance(entry, dict):
+            raise InputError(f"{where}: must be a table")
+        name = entry.get("name", f"placement_{k:02d}")
+        if not isinstance(name, str) or name in seen:
+            raise InputError(f"{where}: name must be a unique string, got {name!r}")
+        seen.add(name)
+        where = f"{path}: placement {name}"
+        obj = entry.get("object")
+        if obj not in bead_objects:
+            raise InputError(f"{where}: unknown object {obj!r} (objects: {sorted(bead_objects)})")
+        if "tf_world_object" not in entry:
+            raise InputError(f"{where}: tf_world_object (4x4, world mm) is missing")
+        tf = _rigid(entry["tf_world_object"], where)
+        images_tab = entry.get("images", {})
+        refs_tab = entry.get("references", {})
+        if not isinstance(images_tab, dict) or not isinstance(refs_tab, dict):
+            raise InputError(f"{where}: images and references must be tables {{cam = \"...\"}}")
+        for cam in list(images_tab) + list(refs_tab):
+            if cam not in file_cams:
+                raise InputError(f"{where}: camera {cam!r} is not in cameras = {file_cams}")
+        images = {c: _file(path.parent, images_tab[c], f"{where}: images.{c}") for c in cams
+                  if c in images_tab}
+        refs = {c: _file(path.parent, refs_tab[c], f"{where}: references.{c}") for c in cams
+                if c in refs_tab}
+        placements.append(Placement(name, obj, tf, images, refs))
+    return placements
+
+
 def read_calibration(
     folder: str | os.PathLike[str],
     *,
@@ -224,11 +290,6 @@ def read_calibration(
     ------
     InputError
         A missing or malformed file, an unknown object or camera, a missing image.
-
-    Notes
-    -----
-    Longer than 80 lines because it is a flat sequence of checks of the calibration folder's keys,
-    each raising one clear InputError, in the order of the format page.
     """
     folder = Path(folder)
     path = folder if folder.suffix == ".toml" else folder / "calibration.toml"
@@ -238,13 +299,11 @@ def read_calibration(
         doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise InputError(f"{path}: not a readable TOML file ({exc})") from None
-    root = path.parent
     if doc.get("format") != FORMAT:
         raise InputError(f"{path}: format must be {FORMAT!r}, got {doc.get('format')!r}")
     unit = units if units is not None else doc.get("units", "mm")
     if unit not in UNITS_MM:
         raise InputError(f"{path}: units must be one of {', '.join(UNITS_MM)}, got {unit!r}")
-    scale = UNITS_MM[unit]
     diameter = doc.get("bead_diameter_mm")
     if diameter is not None and (
         not isinstance(diameter, int | float) or isinstance(diameter, bool) or diameter <= 0
@@ -268,60 +327,9 @@ def read_calibration(
     else:
         cams = list(file_cams)
 
-    table = doc.get("objects", {})
-    if not isinstance(table, dict):
-        raise InputError(f"{path}: [objects] must be a table")
-    sources: dict[str, Path] = {}
-    for name, entry in table.items():
-        if not isinstance(entry, dict) or "beads" not in entry:
-            raise InputError(f"{path}: objects.{name} needs a beads = \"objects/...csv\" key")
-        sources[name] = _file(root, entry["beads"], f"{path}: objects.{name}.beads")
-    for name, override in (objects or {}).items():
-        override = Path(override)
-        if not override.is_file():
-            raise InputError(f"{override}: bead file for object {name!r} does not exist")
-        sources[name] = override
-    bead_objects = {}
-    for name, src in sources.items():
-        pts, names = read_frame_spec(src)
-        if len(pts) == 0:
-            raise InputError(f"{src}: object {name!r} has no beads")
-        if len(set(names)) != len(names):
-            raise InputError(f"{src}: bead names must be unique")
-        bead_objects[name] = BeadObject(name, src, np.asarray(pts, float) * scale, list(names))
+    bead_objects = _bead_objects(path, doc, objects, UNITS_MM[unit])
 
-    raw = doc.get("placements")
-    if not isinstance(raw, list) or not raw:
-        raise InputError(f"{path}: no [[placements]] (each image set of an object is one)")
-    placements: list[Placement] = []
-    seen: set[str] = set()
-    for k, entry in enumerate(raw):
-        where = f"{path}: placements[{k}]"
-        if not isinstance(entry, dict):
-            raise InputError(f"{where}: must be a table")
-        name = entry.get("name", f"placement_{k:02d}")
-        if not isinstance(name, str) or name in seen:
-            raise InputError(f"{where}: name must be a unique string, got {name!r}")
-        seen.add(name)
-        where = f"{path}: placement {name}"
-        obj = entry.get("object")
-        if obj not in bead_objects:
-            raise InputError(f"{where}: unknown object {obj!r} (objects: {sorted(bead_objects)})")
-        if "tf_world_object" not in entry:
-            raise InputError(f"{where}: tf_world_object (4x4, world mm) is missing")
-        tf = _rigid(entry["tf_world_object"], where)
-        images_tab = entry.get("images", {})
-        refs_tab = entry.get("references", {})
-        if not isinstance(images_tab, dict) or not isinstance(refs_tab, dict):
-            raise InputError(f"{where}: images and references must be tables {{cam = \"...\"}}")
-        for cam in list(images_tab) + list(refs_tab):
-            if cam not in file_cams:
-                raise InputError(f"{where}: camera {cam!r} is not in cameras = {file_cams}")
-        images = {c: _file(root, images_tab[c], f"{where}: images.{c}") for c in cams
-                  if c in images_tab}
-        refs = {c: _file(root, refs_tab[c], f"{where}: references.{c}") for c in cams
-                if c in refs_tab}
-        placements.append(Placement(name, obj, tf, images, refs))
+    placements = _placements(path, doc, cams, file_cams, bead_objects)
     for cam in cams:
         if not any(cam in p.images for p in placements):
             raise InputError(f"{path}: camera {cam!r} has no image in any placement")

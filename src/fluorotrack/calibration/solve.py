@@ -286,6 +286,45 @@ def _triangulate_instances(
     return triangulate([projections[n] for n in names], uv)
 
 
+def _calibrate_camera(layout: CalibrationLayout, cam: str, options: CalibrationOptions
+                      ) -> tuple[CameraCalibration, dict[str, np.ndarray]]:
+    """Calibrate one camera: detect its beads, fit its projection, correct its trapezoid.
+
+    Returns the camera's calibration and its bead detections per placement name.
+    """
+    data = _CameraData(layout, cam)
+    P0, n_refs = _initial_projection(layout, data, options)
+    radius = options.bead_radius_px or _DEFAULT_RADIUS_PX
+    if options.bead_radius_px is None and layout.bead_diameter_mm is not None:
+        world = np.vstack([layout.world_beads(layout.placements[k]) for k in data.images])
+        radius = _predicted_radius_range(P0, world, layout.bead_diameter_mm)
+    data.detect(radius, options.detection_threshold)
+    n_found = sum(len(d) for d in data.detections.values())
+    if n_found < 6:
+        raise CalibrationError(
+            f"camera {cam}: only {n_found} beads found in {len(data.images)} image(s); "
+            "check that beads are dark on a brighter background and set the bead radius "
+            "in pixels (--bead-radius-px)"
+        )
+    P, obs, uv, n_rej, rounds = _fit_camera(layout, data, P0, options)
+    trap, P_use = None, P
+    correction = trapezoid_correction(P, data.width, data.height)
+    tilt = correction.tilt_deg
+    if options.trapezoid and tilt >= options.min_tilt_deg:
+        trap, P_use = correction.homography, correction.projection
+    world_obs = np.array(
+        [layout.world_beads(layout.placements[k])[b] for k, b in obs], dtype=np.float64
+    )
+    uv_use = uv if trap is None else apply_homography(trap, uv)
+    residuals = reprojection_errors(P_use, world_obs, uv_use)
+    calibration = CameraCalibration(
+        name=cam, width=data.width, height=data.height, projection_raw=P,
+        projection=P_use, trapezoid=trap, tilt_deg=tilt, observations=obs, uv=uv,
+        residuals_px=residuals, n_rejected=n_rej, n_references=n_refs, iterations=rounds,
+    )
+    return calibration, {layout.placements[k].name: d for k, d in data.detections.items()}
+
+
 def calibrate(
     layout: CalibrationLayout,
     options: CalibrationOptions | None = None,
@@ -321,37 +360,8 @@ def calibrate(
     detections: dict[str, dict[str, np.ndarray]] = {}
     notes: list[str] = []
     for cam in layout.cameras:
-        data = _CameraData(layout, cam)
-        P0, n_refs = _initial_projection(layout, data, options)
-        radius = options.bead_radius_px or _DEFAULT_RADIUS_PX
-        if options.bead_radius_px is None and layout.bead_diameter_mm is not None:
-            world = np.vstack([layout.world_beads(layout.placements[k]) for k in data.images])
-            radius = _predicted_radius_range(P0, world, layout.bead_diameter_mm)
-        data.detect(radius, options.detection_threshold)
-        n_found = sum(len(d) for d in data.detections.values())
-        if n_found < 6:
-            raise CalibrationError(
-                f"camera {cam}: only {n_found} beads found in {len(data.images)} image(s); "
-                "check that beads are dark on a brighter background and set the bead radius "
-                "in pixels (--bead-radius-px)"
-            )
-        P, obs, uv, n_rej, rounds = _fit_camera(layout, data, P0, options)
-        trap, P_use = None, P
-        correction = trapezoid_correction(P, data.width, data.height)
-        tilt = correction.tilt_deg
-        if options.trapezoid and tilt >= options.min_tilt_deg:
-            trap, P_use = correction.homography, correction.projection
-        world_obs = np.array(
-            [layout.world_beads(layout.placements[k])[b] for k, b in obs], dtype=np.float64
-        )
-        uv_use = uv if trap is None else apply_homography(trap, uv)
-        residuals = reprojection_errors(P_use, world_obs, uv_use)
-        cameras[cam] = CameraCalibration(
-            name=cam, width=data.width, height=data.height, projection_raw=P,
-            projection=P_use, trapezoid=trap, tilt_deg=tilt, observations=obs, uv=uv,
-            residuals_px=residuals, n_rejected=n_rej, n_references=n_refs, iterations=rounds,
-        )
-        detections[cam] = {layout.placements[k].name: d for k, d in data.detections.items()}
+        cameras[cam], detections[cam] = _calibrate_camera(layout, cam, options)
+        obs, tilt = cameras[cam].observations, cameras[cam].tilt_deg
         say(
             f"{cam}: {len(obs)} beads, reprojection RMS {cameras[cam].reprojection_rms_px:.3f} "
             f"px, tilt {tilt:.2f} deg"

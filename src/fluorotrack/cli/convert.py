@@ -28,8 +28,8 @@ HELP = "convert poses (poses.csv, .tra, XMALab) and cameras (TOML, XMALab DLT, M
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``convert``.
 
-    Longer than 80 lines because it is one ``add_argument`` call per option, in the order
-    ``--help`` shows them.
+    Long because: it is one ``add_argument`` call per option, in the order ``--help`` shows
+    them.
     """
     parser.add_argument(
         "inputs",

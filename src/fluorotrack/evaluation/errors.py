@@ -177,11 +177,6 @@ def compute_errors(
     ------
     InputError
         If a truth bone has no anatomical frame or truth and result share no bone.
-
-    Notes
-    -----
-    Longer than 80 lines because its parameters and results are documented in full; the code is
-    60 lines.
     """
     status = status or {}
     bone_names = tuple(truth)

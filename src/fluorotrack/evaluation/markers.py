@@ -232,11 +232,6 @@ def fit_marker_frame(
         The bones that could be fitted.
     unfitted : list of str
         The bones with fewer than three triangulated beads.
-
-    Notes
-    -----
-    Longer than 80 lines because its parameters and results are documented in full; the code is
-    70 lines.
     """
     trapezoids = trapezoids or {}
     names = [b for b in beads_model if b in predicted_poses]
@@ -401,11 +396,6 @@ def marker_truth(
     ------
     InputError
         If a bone with beads has no initial pose.
-
-    Notes
-    -----
-    Longer than 80 lines because its parameters and results are documented in full; the code is
-    61 lines.
     """
     missing = [b for b in beads_model if b not in initial_poses]
     if missing:

@@ -60,6 +60,10 @@ def cast_rays(
     block of ``2**block_shift`` voxels per axis (indexed by the rounded sample position) whose
     trilinear samples are all exactly 0: the march jumps over such blocks, landing on the
     same sample positions (empty-space skipping, exact).
+
+    Long because: it is one numba ``prange`` kernel; the clip of each ray to the box and its
+    march stay in one loop body of scalar locals (each axis written out, nothing allocated
+    per ray), which is what keeps the simulator's renders fast and exact.
     """
     nbi, nbj, nbk = occupancy.shape
     ni, nj, nk = vol.shape

@@ -232,6 +232,123 @@ def _fit_bead(
     return _fit_patch(img, int(round(p[0])), int(round(p[1])), half, p[0], p[1], p[2], p[3])
 
 
+def _normalised_image(img: np.ndarray, *, dark: bool,
+                      transmission: bool | None) -> tuple[np.ndarray, float]:
+    """Return the image turned so that beads are bright, in noise units, and its noise SD.
+
+    Raises :class:`~fluorotrack.errors.InputError` for NaN or infinite values.
+    """
+    work = img.astype(np.float64)
+    if not np.all(np.isfinite(work)):
+        raise InputError("image: contains NaN or infinite values")
+    if transmission is None:
+        transmission = dark
+    if transmission:
+        floor = max(float(np.percentile(work, 99.0)) * 1e-4, 1e-12)
+        work = -np.log(np.maximum(work - min(float(work.min()), 0.0), floor))
+        if not dark:
+            work = -work
+    elif dark:
+        work = -work
+    # Robust windowing: centre on the median, scale by the noise SD (or the MAD when the
+    # image is noise-free), so every threshold below is dimensionless.
+    noise = estimate_noise_sd(work)
+    spread = _robust_scale(work)
+    unit = noise if noise > 1e-6 * max(spread, 1e-12) else max(spread, 1e-12)
+    work = (work - np.median(work)) / unit
+    return work, noise / unit
+
+
+def _best_scale_response(
+    work32: np.ndarray, sigmas: np.ndarray, noise_unit: float, block: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the best scale-normalised LoG response over ``sigmas``, its z-score and scale."""
+    best = np.full(work32.shape, -np.inf, dtype=np.float32)
+    best_z = np.zeros(work32.shape, dtype=np.float32)
+    best_scale = np.zeros(work32.shape, dtype=np.int16)
+    better = np.empty(work32.shape, dtype=bool)
+    for k, s in enumerate(sigmas):
+        g = cv2.GaussianBlur(work32, (0, 0), float(s), borderType=cv2.BORDER_REPLICATE)
+        # Scale-normalised LoG (Lindeberg): comparable across scales, selects the scale.
+        resp = cv2.Laplacian(g, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
+        resp *= -(s * s)
+        # Its spread: the background's (robust, by tiles) or, where the frame is flat
+        # (collimated areas, noise-free renders), white noise's through this filter.
+        spread = _MAD_TO_SD * _block_median_abs(resp, block)
+        np.maximum(spread, max(noise_unit * _log_noise_gain(s), 1e-6), out=spread)
+        np.greater(resp, best, out=better)
+        np.copyto(best, resp, where=better)
+        np.divide(resp, spread, out=best_z, where=better)
+        best_scale[better] = k
+    return best, best_z, best_scale
+
+
+def _candidate_peaks(best: np.ndarray, best_z: np.ndarray, *, sep: float, threshold: float,
+                     mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Return the rows and columns of the response's local maxima, strongest first."""
+    size = max(3, 2 * int(math.floor(sep)) + 1)
+    peaks = best == ndimage.maximum_filter(best, size=size, mode="nearest")
+    peaks &= best_z > threshold
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != best.shape:
+            raise InputError(f"mask: shape {mask.shape} differs from the image's {best.shape}")
+        peaks &= mask
+    vs, us = np.nonzero(peaks)
+    order = np.argsort(-best[vs, us], kind="stable")
+    return vs[order], us[order]
+
+
+def _without_background(work: np.ndarray, r_max: float) -> np.ndarray:
+    """Return the image less its background under the beads (what the fit runs on).
+
+    A grey opening larger than the largest bead keeps the anatomy's steps and slopes and
+    removes the beads.
+    """
+    se = 2 * int(math.ceil(r_max + 2.0)) + 1
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (se, se))
+    smooth = cv2.GaussianBlur(work.astype(np.float32), (0, 0), 1.0)
+    return work - cv2.morphologyEx(smooth, cv2.MORPH_OPEN, kernel).astype(np.float64)
+
+
+def _fitted_bead(
+    fit_image: np.ndarray, work32: np.ndarray, u0: int, v0: int, s0: float, *,
+    sigma_range: tuple[float, float], local_noise: float, noise_unit: float,
+    min_contrast_to_noise: float, min_isotropy: float, max_misfit: float,
+) -> tuple[float, float, float] | None:
+    """Fit the bead of the candidate peak (u0, v0) at scale s0; return (u, v, CNR) or None.
+
+    None when the candidate is too faint, not round, badly fitted, cut by the border or
+    not bead-shaped (the tests of :func:`detect_beads`).
+    """
+    # The opening residual at the peak bounds the bead's amplitude: skip faint blobs
+    # before the (costlier) fit.
+    if fit_image[v0, u0] < min_contrast_to_noise * local_noise:
+        return None
+    if _isotropy(work32, u0, v0, s0) < min_isotropy:
+        return None
+    half = int(math.ceil(max(3.0 * s0, s0 * math.sqrt(2.0) + 3.0)))
+    fit = _fit_bead(fit_image, float(u0), float(v0), s0, half)
+    if fit is None:
+        return None
+    params, rms = fit
+    u, v, amp, sig = params[0], params[1], params[2], params[3]
+    if math.hypot(u - u0, v - v0) > max(1.5, s0 * math.sqrt(2.0)):
+        return None
+    h, w = fit_image.shape
+    edge = sig * math.sqrt(2.0)  # a bead cut by the frame's border has a biased centre
+    if not (edge <= u <= w - 1 - edge and edge <= v <= h - 1 - edge):
+        return None
+    if not (0.35 * sigma_range[0] <= sig <= 2.5 * sigma_range[1]):
+        return None
+    cnr = amp / max(local_noise, 1e-12)
+    if cnr < min_contrast_to_noise:
+        return None
+    if math.sqrt(max(rms * rms - noise_unit * noise_unit, 0.0)) > max_misfit * amp:
+        return None
+    return u, v, cnr
+
+
 def detect_beads(
     image: np.ndarray,
     *,
@@ -312,25 +429,7 @@ def detect_beads(
         raise InputError(f"radius_px: need 0 < r_min <= r_max, got {radius_px}")
     if min(img.shape) < 8:
         raise InputError(f"image: too small for bead detection ({img.shape})")
-    work = img.astype(np.float64)
-    if not np.all(np.isfinite(work)):
-        raise InputError("image: contains NaN or infinite values")
-    if transmission is None:
-        transmission = dark
-    if transmission:
-        floor = max(float(np.percentile(work, 99.0)) * 1e-4, 1e-12)
-        work = -np.log(np.maximum(work - min(float(work.min()), 0.0), floor))
-        if not dark:
-            work = -work
-    elif dark:
-        work = -work
-    # Robust windowing: centre on the median, scale by the noise SD (or the MAD when the
-    # image is noise-free), so every threshold below is dimensionless.
-    noise = estimate_noise_sd(work)
-    spread = _robust_scale(work)
-    unit = noise if noise > 1e-6 * max(spread, 1e-12) else max(spread, 1e-12)
-    work = (work - np.median(work)) / unit
-    noise_unit = noise / unit
+    work, noise_unit = _normalised_image(img, dark=dark, transmission=transmission)
     # Local clutter: the robust spread of each scale's response over tiles of the frame
     # (X-ray frames mix flat, collimated or saturated areas with textured anatomy, so one
     # global spread would be too small where the beads are), never below what white
@@ -343,45 +442,12 @@ def detect_beads(
     n_scales = max(3, int(math.ceil(math.log(r_max / r_min) / math.log(1.2))) + 1)
     sigmas = np.geomspace(r_min, r_max, n_scales) / math.sqrt(2.0)
     work32 = work.astype(np.float32)
-    best = np.full(work.shape, -np.inf, dtype=np.float32)
-    best_z = np.zeros(work.shape, dtype=np.float32)
-    best_scale = np.zeros(work.shape, dtype=np.int16)
-    better = np.empty(work.shape, dtype=bool)
-    for k, s in enumerate(sigmas):
-        g = cv2.GaussianBlur(work32, (0, 0), float(s), borderType=cv2.BORDER_REPLICATE)
-        # Scale-normalised LoG (Lindeberg): comparable across scales, selects the scale.
-        resp = cv2.Laplacian(g, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
-        resp *= -(s * s)
-        # Its spread: the background's (robust, by tiles) or, where the frame is flat
-        # (collimated areas, noise-free renders), white noise's through this filter.
-        spread = _MAD_TO_SD * _block_median_abs(resp, block)
-        np.maximum(spread, max(noise_unit * _log_noise_gain(s), 1e-6), out=spread)
-        np.greater(resp, best, out=better)
-        np.copyto(best, resp, where=better)
-        np.divide(resp, spread, out=best_z, where=better)
-        best_scale[better] = k
+    best, best_z, best_scale = _best_scale_response(work32, sigmas, noise_unit, block)
 
     sep = float(min_separation_px) if min_separation_px is not None else r_min
-    size = max(3, 2 * int(math.floor(sep)) + 1)
-    peaks = best == ndimage.maximum_filter(best, size=size, mode="nearest")
-    peaks &= best_z > threshold
-    if mask is not None:
-        mask = np.asarray(mask, dtype=bool)
-        if mask.shape != img.shape:
-            raise InputError(f"mask: shape {mask.shape} differs from the image's {img.shape}")
-        peaks &= mask
-    vs, us = np.nonzero(peaks)
-    order = np.argsort(-best[vs, us], kind="stable")
-    vs, us = vs[order], us[order]
+    vs, us = _candidate_peaks(best, best_z, sep=sep, threshold=threshold, mask=mask)
+    fit_image = _without_background(work, r_max)
 
-    # Background under the beads: a grey opening larger than the largest bead keeps the
-    # anatomy's steps and slopes and removes the beads; the fit runs on the difference.
-    se = 2 * int(math.ceil(r_max + 2.0)) + 1
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (se, se))
-    smooth = cv2.GaussianBlur(work.astype(np.float32), (0, 0), 1.0)
-    fit_image = work - cv2.morphologyEx(smooth, cv2.MORPH_OPEN, kernel).astype(np.float64)
-
-    h, w = img.shape
     found: list[tuple[float, float, float]] = []
     # Greedy suppression: a weaker maximum inside a stronger blob's radius (the ring of
     # maxima that a flat-topped large bead gives at small scales) is the same bead.
@@ -396,30 +462,14 @@ def detect_beads(
                 continue
         seen[n_seen] = (u0, v0, s0 * math.sqrt(2.0))
         n_seen += 1
-        # The opening residual at the peak bounds the bead's amplitude: skip faint blobs
-        # before the (costlier) fit.
-        if fit_image[v0, u0] < min_contrast_to_noise * local_noise[v0, u0]:
+        bead = _fitted_bead(fit_image, work32, int(u0), int(v0), s0,
+                            sigma_range=(float(sigmas[0]), float(sigmas[-1])),
+                            local_noise=float(local_noise[v0, u0]), noise_unit=noise_unit,
+                            min_contrast_to_noise=min_contrast_to_noise,
+                            min_isotropy=min_isotropy, max_misfit=max_misfit)
+        if bead is None:
             continue
-        if _isotropy(work32, int(u0), int(v0), s0) < min_isotropy:
-            continue
-        half = int(math.ceil(max(3.0 * s0, s0 * math.sqrt(2.0) + 3.0)))
-        fit = _fit_bead(fit_image, float(u0), float(v0), s0, half)
-        if fit is None:
-            continue
-        params, rms = fit
-        u, v, amp, sig = params[0], params[1], params[2], params[3]
-        if math.hypot(u - u0, v - v0) > max(1.5, s0 * math.sqrt(2.0)):
-            continue
-        edge = sig * math.sqrt(2.0)  # a bead cut by the frame's border has a biased centre
-        if not (edge <= u <= w - 1 - edge and edge <= v <= h - 1 - edge):
-            continue
-        if not (0.35 * sigmas[0] <= sig <= 2.5 * sigmas[-1]):
-            continue
-        cnr = amp / max(float(local_noise[v0, u0]), 1e-12)
-        if cnr < min_contrast_to_noise:
-            continue
-        if math.sqrt(max(rms * rms - noise_unit * noise_unit, 0.0)) > max_misfit * amp:
-            continue
+        u, v, cnr = bead
         if any((u - fu) ** 2 + (v - fv) ** 2 < sep * sep for fu, fv, _ in found):
             continue
         found.append((float(u), float(v), float(cnr)))

@@ -234,11 +234,6 @@ def write_mayacam(
     InputError
         A mirrored camera (no proper ``R`` with imaged points in front), or MayaCam 1.0 for
         a camera it cannot represent without ``approximate``.
-
-    Notes
-    -----
-    Longer than 80 lines because its parameters and results are documented in full; the code is
-    60 lines.
     """
     path = Path(path)
     if version not in (1, 2):

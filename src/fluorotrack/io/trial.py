@@ -453,10 +453,8 @@ def load_trial(path: str | os.PathLike[str]) -> Trial:
         differs from the size a MayaCam file states, no bones, a bone volume that is missing,
         not 3-D, has a singular affine or does not overlap its mesh.
 
-    Notes
-    -----
-    Longer than 80 lines because it is a flat sequence of checks of the file's tables, each raising
-    one clear InputError, read top to bottom like the format page.
+    Long because: it is a flat sequence of checks of the file's tables, each raising one
+    clear InputError, read top to bottom like the format page.
     """
     path = _trial_path(path)
     ctx = _Context(path)

@@ -361,6 +361,71 @@ def mesh_from_mask(
     return vertices, faces
 
 
+def _smoothed_grid(mask: np.ndarray, affine: np.ndarray, sigma_mm: np.ndarray, method: str
+                   ) -> tuple[np.ndarray, np.ndarray, float, str]:
+    """Return the smoothed grid that marching cubes meshes, its affine, level and direction.
+
+    ``shape``: the shape-based interpolated distance (inside negative); ``indicator``: the
+    mask's indicator. Raises :class:`~fluorotrack.errors.InputError` when nothing is
+    inside the level after smoothing.
+    """
+    margin_mm = 4.0 * float(sigma_mm.max())
+    if method == "shape":
+        fine, fine_affine = shape_distance_grid(mask, affine, margin_mm)
+        # Inside is negative: level 0 (just off it, see ISO_LEVEL), outside values beyond.
+        level, direction, cval = ISO_LEVEL - 0.5, "ascent", float(fine.max())
+    else:
+        fine, fine_affine, _ = _indicator_grid(mask, affine, margin_mm)
+        level, direction, cval = ISO_LEVEL, "descent", 0.0
+    fine_spacing = np.linalg.norm(fine_affine[:3, :3], axis=0)
+    if np.any(sigma_mm > 0):
+        fine = ndi.gaussian_filter(fine, sigma_mm / fine_spacing, mode="constant", cval=cval)
+    inside_any = fine.min() < level if method == "shape" else fine.max() > level
+    if not inside_any:
+        raise InputError("mask: too thin to mesh after smoothing (no value inside the level)")
+    return fine, fine_affine, level, direction
+
+
+def _restore_volume(vertices: np.ndarray, faces: np.ndarray, mask: np.ndarray,
+                    affine: np.ndarray) -> tuple[np.ndarray, float]:
+    """Offset the surface along its normals to the mask's volume (two steps).
+
+    Returns the moved vertices and the total offset, mm.
+    """
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    offset_total = 0.0
+    target = float(mask.sum()) * abs(float(np.linalg.det(affine[:3, :3])))
+    # At most half the smallest voxel size per step: a few-voxel mask gives a tiny
+    # surface whose volume cannot be restored by a small offset.
+    limit = 0.5 * float(spacing.min())
+    for _ in range(2):
+        delta = (target - signed_volume(vertices, faces)) / surface_area(vertices, faces)
+        delta = float(np.clip(delta, -limit, limit))
+        vertices = vertices + delta * vertex_normals(vertices, faces)
+        offset_total += delta
+    return vertices, offset_total
+
+
+def _require_watertight(vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Raise :class:`~fluorotrack.errors.InputError` unless the mesh is closed and manifold."""
+    checks = check_mesh(vertices, faces)
+    problems = []
+    if not checks.closed:
+        problems.append("open edges or edges shared by more than two faces")
+    if not checks.oriented:
+        problems.append("inconsistent face orientation")
+    if not checks.vertex_manifold:
+        problems.append("pinched (non-manifold) vertices")
+    if checks.volume <= 0:
+        problems.append("non-positive enclosed volume")
+    if problems:
+        raise InputError(
+            "mask: the surface mesh is not watertight ("
+            + "; ".join(problems)
+            + "); try a larger target_faces or a smaller smooth_sigma_mm"
+        )
+
+
 def mesh_from_mask_with_info(
     mask: np.ndarray,
     affine: np.ndarray,
@@ -397,20 +462,7 @@ def mesh_from_mask_with_info(
             raise InputError(f"smooth_sigma_mm: must be >= 0, got {smooth_sigma_mm}")
     if method not in METHODS:
         raise InputError(f"method: unknown {method!r} (use {', '.join(METHODS)})")
-    margin_mm = 4.0 * float(sigma_mm.max())
-    if method == "shape":
-        fine, fine_affine = shape_distance_grid(mask, affine, margin_mm)
-        # Inside is negative: level 0 (just off it, see ISO_LEVEL), outside values beyond.
-        level, direction, cval = ISO_LEVEL - 0.5, "ascent", float(fine.max())
-    else:
-        fine, fine_affine, _ = _indicator_grid(mask, affine, margin_mm)
-        level, direction, cval = ISO_LEVEL, "descent", 0.0
-    fine_spacing = np.linalg.norm(fine_affine[:3, :3], axis=0)
-    if np.any(sigma_mm > 0):
-        fine = ndi.gaussian_filter(fine, sigma_mm / fine_spacing, mode="constant", cval=cval)
-    inside_any = fine.min() < level if method == "shape" else fine.max() > level
-    if not inside_any:
-        raise InputError("mask: too thin to mesh after smoothing (no value inside the level)")
+    fine, fine_affine, level, direction = _smoothed_grid(mask, affine, sigma_mm, method)
     # A sample exactly at the level makes marching cubes emit degenerate, unclosed pieces;
     # the level is offset by 1e-9 (a shift of the surface by ~1e-9 voxel or mm).
     verts_idx, faces, _, _ = marching_cubes(
@@ -433,31 +485,8 @@ def mesh_from_mask_with_info(
         vertices, faces = decimate(vertices, faces, int(target_faces))
     offset_total = 0.0
     if restore_volume:
-        target = float(mask.sum()) * abs(float(np.linalg.det(affine[:3, :3])))
-        # At most half the smallest voxel size per step: a few-voxel mask gives a tiny
-        # surface whose volume cannot be restored by a small offset.
-        limit = 0.5 * float(spacing.min())
-        for _ in range(2):
-            delta = (target - signed_volume(vertices, faces)) / surface_area(vertices, faces)
-            delta = float(np.clip(delta, -limit, limit))
-            vertices = vertices + delta * vertex_normals(vertices, faces)
-            offset_total += delta
-    checks = check_mesh(vertices, faces)
-    problems = []
-    if not checks.closed:
-        problems.append("open edges or edges shared by more than two faces")
-    if not checks.oriented:
-        problems.append("inconsistent face orientation")
-    if not checks.vertex_manifold:
-        problems.append("pinched (non-manifold) vertices")
-    if checks.volume <= 0:
-        problems.append("non-positive enclosed volume")
-    if problems:
-        raise InputError(
-            "mask: the surface mesh is not watertight ("
-            + "; ".join(problems)
-            + "); try a larger target_faces or a smaller smooth_sigma_mm"
-        )
+        vertices, offset_total = _restore_volume(vertices, faces, mask, affine)
+    _require_watertight(vertices, faces)
     info: dict[str, float | int] = {
         "sigma_mm": [float(s) for s in sigma_mm],  # type: ignore[dict-item]
         "faces_marching_cubes": n_mc_faces,

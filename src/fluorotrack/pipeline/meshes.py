@@ -128,11 +128,6 @@ def build_bone_model(
     Returns
     -------
     BoneMeshResult
-
-    Notes
-    -----
-    Longer than 80 lines because its parameters and results are documented in full; the code is
-    53 lines.
     """
     from fluorotrack.io.meshes import frame_file_for, write_frame_file, write_mesh
 

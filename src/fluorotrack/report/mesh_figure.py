@@ -43,11 +43,6 @@ def render_meshes_png(
     Returns
     -------
     Path
-
-    Notes
-    -----
-    Longer than 80 lines because its parameters and results are documented in full; the code is
-    65 lines.
     """
     import matplotlib
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
@@ -358,20 +358,10 @@ def _simulate_frames(
     rng_init: np.random.Generator, progress: Callable[[int], None] | None,
     mesh_paths: Mapping[str, Path] | None = None,
 ) -> dict:
+    """Simulate the moving bones' frames; write the trial (the part of :func:`simulate`)."""
     names = preset.moving
     tf_rest = scene.tf_world_ct
-    mesh_src = _load_meshes(names, options.meshes, mesh_paths)
-    mesh_dir = out / "meshes"
-    mesh_dir.mkdir(parents=True, exist_ok=True)
-    bones: dict[str, BoneModel] = {}
-    for n in names:
-        dst = mesh_dir / f"{n}.stl"
-        shutil.copyfile(mesh_src[n], dst)
-        if frame_file_for(mesh_src[n]).is_file():
-            shutil.copyfile(frame_file_for(mesh_src[n]), frame_file_for(dst))
-        bones[n] = load_bone_model(dst, n)
-        if len(names) > 1:
-            attach_cached_sdf(bones[n], dst)
+    bones = _copy_bone_models(out, names, _load_meshes(names, options.meshes, mesh_paths))
     volumes = write_bone_volumes(out, names)
     centroids = np.array([tf_rest[:3, :3] @ bones[n].centroid + tf_rest[:3, 3] for n in names])
     t0 = time.perf_counter()
@@ -385,45 +375,11 @@ def _simulate_frames(
 
     markers: dict[str, np.ndarray] = {}
     if options.markers or preset.realistic:
-        for b, n in enumerate(names):
-            markers[n] = bone_markers(bones[n], radius_mm=MARKER_DIAMETER_MM / 2,
-                                      seed=options.seed * 100 + b)
-            _write_frame_spec(out / "markers" / f"{n}.csv", markers[n],
-                              [f"{n}_{i + 1}" for i in range(len(markers[n]))])
-
-    for cam in rays:  # a re-run into the same folder must not leave frames of a longer trial
-        for old in (out / "images" / cam).glob("[0-9][0-9][0-9][0-9].tif"):
-            old.unlink()
-    t_render = []
-    first_frames: dict[str, np.ndarray] = {}
-    for f in range(n_frames):
-        t0 = time.perf_counter()
-        frame_poses = {n: poses[f, b] for b, n in enumerate(names)}
-        centres = None
-        if markers:
-            centres = np.concatenate([
-                markers[n] @ frame_poses[n][:3, :3].T + frame_poses[n][:3, 3] for n in names
-            ])
-        for cam, img in chain.render_frame(frame_poses, centres).items():
-            write_frame_image(out / "images" / cam / f"{f:04d}.tif", img)
-            if f == 0:
-                first_frames[cam] = img
-        t_render.append(time.perf_counter() - t0)
-        if progress is not None:
-            progress(1)
-
-    truth_rows = [PoseRow(f, n, poses[f, b]) for f in range(n_frames) for b, n in enumerate(names)]
-    write_poses_csv(out / "truth" / "poses.csv", truth_rows)
+        markers = _write_markers(out, names, bones, options.seed)
+    t_render, first_frames = _render_frames(out, chain, rays, names, poses, markers, progress)
+    initial = _write_truth_and_initial(out, names, bones, poses, options.initial_error,
+                                       rng_init)
     err_mm, err_deg = options.initial_error
-    initial = np.empty_like(poses)
-    for f in range(n_frames):
-        for b, n in enumerate(names):
-            initial[f, b] = perturb_pose(poses[f, b], bones[n].centroid, err_mm, err_deg,
-                                         rng_init)
-    write_poses_csv(out / "initial" / "poses.csv",
-                    [PoseRow(f, n, initial[f, b]) for f in range(n_frames)
-                     for b, n in enumerate(names)])
-
     spec = {
         "format": "fluorotrack-trial/1",
         "name": f"simulated {preset.name}",
@@ -461,6 +417,86 @@ def _simulate_frames(
         "seconds_per_frame": float(np.median(t_render)) if t_render else 0.0,
         "seconds_motion": t_motion,
     }
+
+
+def _copy_bone_models(out: Path, names: Sequence[str],
+                      mesh_src: Mapping[str, Path]) -> dict[str, BoneModel]:
+    """Copy each bone's mesh (and frame file) into ``out/meshes``; return the bone models.
+
+    Several bones get their cached signed distance fields (the motion's penetration check).
+    """
+    mesh_dir = out / "meshes"
+    mesh_dir.mkdir(parents=True, exist_ok=True)
+    bones: dict[str, BoneModel] = {}
+    for n in names:
+        dst = mesh_dir / f"{n}.stl"
+        shutil.copyfile(mesh_src[n], dst)
+        if frame_file_for(mesh_src[n]).is_file():
+            shutil.copyfile(frame_file_for(mesh_src[n]), frame_file_for(dst))
+        bones[n] = load_bone_model(dst, n)
+        if len(names) > 1:
+            attach_cached_sdf(bones[n], dst)
+    return bones
+
+
+def _write_markers(out: Path, names: Sequence[str], bones: Mapping[str, BoneModel],
+                   seed: int) -> dict[str, np.ndarray]:
+    """Place the marker beads of every bone; write ``out/markers/<bone>.csv``."""
+    markers: dict[str, np.ndarray] = {}
+    for b, n in enumerate(names):
+        markers[n] = bone_markers(bones[n], radius_mm=MARKER_DIAMETER_MM / 2,
+                                  seed=seed * 100 + b)
+        _write_frame_spec(out / "markers" / f"{n}.csv", markers[n],
+                          [f"{n}_{i + 1}" for i in range(len(markers[n]))])
+    return markers
+
+
+def _render_frames(
+    out: Path, chain: ImageChain, rays: Mapping[str, RayGeometry], names: Sequence[str],
+    poses: np.ndarray, markers: Mapping[str, np.ndarray],
+    progress: Callable[[int], None] | None,
+) -> tuple[list[float], dict[str, np.ndarray]]:
+    """Render and write every frame of every camera; return the seconds per frame and frame 0."""
+    for cam in rays:  # a re-run into the same folder must not leave frames of a longer trial
+        for old in (out / "images" / cam).glob("[0-9][0-9][0-9][0-9].tif"):
+            old.unlink()
+    t_render = []
+    first_frames: dict[str, np.ndarray] = {}
+    for f in range(len(poses)):
+        t0 = time.perf_counter()
+        frame_poses = {n: poses[f, b] for b, n in enumerate(names)}
+        centres = None
+        if markers:
+            centres = np.concatenate([
+                markers[n] @ frame_poses[n][:3, :3].T + frame_poses[n][:3, 3] for n in names
+            ])
+        for cam, img in chain.render_frame(frame_poses, centres).items():
+            write_frame_image(out / "images" / cam / f"{f:04d}.tif", img)
+            if f == 0:
+                first_frames[cam] = img
+        t_render.append(time.perf_counter() - t0)
+        if progress is not None:
+            progress(1)
+    return t_render, first_frames
+
+
+def _write_truth_and_initial(
+    out: Path, names: Sequence[str], bones: Mapping[str, BoneModel], poses: np.ndarray,
+    initial_error: tuple[float, float], rng: np.random.Generator,
+) -> np.ndarray:
+    """Write the true poses and the perturbed initial poses; return the initial ones."""
+    n_frames = len(poses)
+    truth_rows = [PoseRow(f, n, poses[f, b]) for f in range(n_frames) for b, n in enumerate(names)]
+    write_poses_csv(out / "truth" / "poses.csv", truth_rows)
+    err_mm, err_deg = initial_error
+    initial = np.empty_like(poses)
+    for f in range(n_frames):
+        for b, n in enumerate(names):
+            initial[f, b] = perturb_pose(poses[f, b], bones[n].centroid, err_mm, err_deg, rng)
+    write_poses_csv(out / "initial" / "poses.csv",
+                    [PoseRow(f, n, initial[f, b]) for f in range(n_frames)
+                     for b, n in enumerate(names)])
+    return initial
 
 
 def fov_of(scene: Scene) -> str:

@@ -99,6 +99,71 @@ def _bbox(mask: np.ndarray, margin: int, shape: tuple[int, ...]) -> tuple[slice,
     )
 
 
+def _cap_contrast(hu: np.ndarray, lab: np.ndarray, no_contrast: list[int] | tuple[int, ...],
+                  bone_labels: list[int] | tuple[int, ...] | None) -> None:
+    """Cap, in place, the HU of contrast-enhanced voxels at ``CONTRAST_FREE_MAX_HU``.
+
+    The voxels of the ``no_contrast`` labels and, with ``bone_labels``, the unlabelled ones
+    farther than 2 voxels from every bone (see :func:`build_scene`).
+    """
+    if len(no_contrast) or bone_labels is not None:
+        enhanced = np.isin(lab, list(no_contrast))
+        if bone_labels is not None:
+            near_bone = ndimage.binary_dilation(np.isin(lab, list(bone_labels)), iterations=2)
+            enhanced |= (lab == 0) & ~near_bone
+        hu[enhanced] = np.minimum(hu[enhanced], CONTRAST_FREE_MAX_HU)
+
+
+def _fill_bones(hu: np.ndarray, lab: np.ndarray, moving: dict[str, int], hidden: dict[str, int]
+                ) -> tuple[dict[str, np.ndarray], dict[str, float], np.ndarray]:
+    """Return each moving bone's voxels, each bone's fill HU and the CT with bones filled.
+
+    A moving bone's voxels: its label dilated by one voxel, without other labels' voxels
+    or voxels an earlier bone claimed; moving and hidden bones are filled with the median
+    soft-tissue HU of a shell 2-4 voxels around them (``SOFT_TISSUE_HU`` when too few).
+    """
+    ball = ndimage.generate_binary_structure(3, 1)
+    claimed = np.zeros(lab.shape, dtype=bool)
+    bone_masks: dict[str, np.ndarray] = {}
+    for name, value in moving.items():
+        own = lab == value
+        grown = ndimage.binary_dilation(own, ball) & ((lab == 0) | own) & ~claimed
+        claimed |= grown
+        bone_masks[name] = grown
+    fills: dict[str, float] = {}
+    hu_bg = hu.copy()
+    bone_voxels = lab > 0
+    targets = {**{n: (bone_masks[n]) for n in moving}}
+    for name, value in hidden.items():
+        own = lab == value
+        targets[name] = ndimage.binary_dilation(own, ball) & ((lab == 0) | own) & ~claimed
+    for name, mask in targets.items():
+        inner = ndimage.binary_dilation(mask, ball, iterations=2)
+        outer = ndimage.binary_dilation(inner, ball, iterations=2)
+        shell = outer & ~inner & ~bone_voxels
+        vals = hu[shell]
+        vals = vals[(vals > -200) & (vals < 200)]
+        fill = float(np.median(vals)) if vals.size > 50 else SOFT_TISSUE_HU
+        fills[name] = fill
+        hu_bg[mask] = fill
+    return bone_masks, fills, hu_bg
+
+
+def _bone_volume(name: str, mask: np.ndarray, hu: np.ndarray, affine: np.ndarray,
+                 fill_hu: float, bone_gain: float) -> BoneVolume:
+    """Return a bone's sub-volume: ``mu(HU) - mu(fill)`` on its voxels, cropped to its box."""
+    box = _bbox(mask, 1, mask.shape)
+    m = mask[box]
+    fill_mu = float(hu_to_mu(np.array([fill_hu]), bone_gain=bone_gain)[0])
+    mu_b = np.where(m, hu_to_mu(hu[box], bone_gain=bone_gain) - fill_mu, 0.0)
+    return BoneVolume(
+        name=name,
+        mu=np.ascontiguousarray(mu_b, dtype=np.float32),
+        affine=_crop_affine(affine, np.array([s.start for s in box], dtype=np.float64)),
+        fill_hu=fill_hu,
+    )
+
+
 def build_scene(
     ct: Volume,
     labels: Volume,
@@ -164,40 +229,11 @@ def build_scene(
         roi = tuple(slice(0, n) for n in lab.shape)
     hu = np.clip(np.asarray(ct.data[roi], dtype=np.float32), -1000.0, None)
     lab = lab[roi]
-    if len(no_contrast) or bone_labels is not None:
-        enhanced = np.isin(lab, list(no_contrast))
-        if bone_labels is not None:
-            near_bone = ndimage.binary_dilation(np.isin(lab, list(bone_labels)), iterations=2)
-            enhanced |= (lab == 0) & ~near_bone
-        hu[enhanced] = np.minimum(hu[enhanced], CONTRAST_FREE_MAX_HU)
+    _cap_contrast(hu, lab, no_contrast, bone_labels)
     affine = _crop_affine(ct.affine, np.array([s.start for s in roi], dtype=np.float64))
     union = union[roi]
 
-    ball = ndimage.generate_binary_structure(3, 1)
-    claimed = np.zeros(lab.shape, dtype=bool)
-    bone_masks: dict[str, np.ndarray] = {}
-    for name, value in moving.items():
-        own = lab == value
-        grown = ndimage.binary_dilation(own, ball) & ((lab == 0) | own) & ~claimed
-        claimed |= grown
-        bone_masks[name] = grown
-    fills: dict[str, float] = {}
-    hu_bg = hu.copy()
-    bone_voxels = lab > 0
-    targets = {**{n: (bone_masks[n]) for n in moving}}
-    for name, value in (hidden or {}).items():
-        own = lab == value
-        targets[name] = ndimage.binary_dilation(own, ball) & ((lab == 0) | own) & ~claimed
-    for name, mask in targets.items():
-        inner = ndimage.binary_dilation(mask, ball, iterations=2)
-        outer = ndimage.binary_dilation(inner, ball, iterations=2)
-        shell = outer & ~inner & ~bone_voxels
-        vals = hu[shell]
-        vals = vals[(vals > -200) & (vals < 200)]
-        fill = float(np.median(vals)) if vals.size > 50 else SOFT_TISSUE_HU
-        fills[name] = fill
-        hu_bg[mask] = fill
-
+    bone_masks, fills, hu_bg = _fill_bones(hu, lab, moving, hidden or {})
     if fov == "limb":
         dist = ndimage.distance_transform_edt(~union, sampling=spacing)
         hu_bg[dist > limb_radius_mm] = -1000.0
@@ -208,20 +244,8 @@ def build_scene(
     hu_bg = hu_bg[sub]
     bg_affine = _crop_affine(affine, np.array([s.start for s in sub], dtype=np.float64))
     mu_bg = hu_to_mu(hu_bg, bone_gain=bone_gain)
-
-    bones: dict[str, BoneVolume] = {}
-    for name in moving:
-        mask = bone_masks[name]
-        box = _bbox(mask, 1, mask.shape)
-        m = mask[box]
-        fill_mu = float(hu_to_mu(np.array([fills[name]]), bone_gain=bone_gain)[0])
-        mu_b = np.where(m, hu_to_mu(hu[box], bone_gain=bone_gain) - fill_mu, 0.0)
-        bones[name] = BoneVolume(
-            name=name,
-            mu=np.ascontiguousarray(mu_b, dtype=np.float32),
-            affine=_crop_affine(affine, np.array([s.start for s in box], dtype=np.float64)),
-            fill_hu=fills[name],
-        )
+    bones = {name: _bone_volume(name, bone_masks[name], hu, affine, fills[name], bone_gain)
+             for name in moving}
 
     idx = np.argwhere(union).astype(np.float64)
     centre = idx.mean(axis=0) @ affine[:3, :3].T + affine[:3, 3]

@@ -120,43 +120,38 @@ def _text(doc: dict[str, Any], key: str) -> str:
     return value
 
 
-def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlette:
-    """Return the Starlette application serving ``session``.
+class _Checks:
+    """Checks of the frame, bone and camera named in a request (404 when unknown)."""
 
-    Parameters
-    ----------
-    session : ViewerSession
-        The viewed trial and result.
-    loopback_only : bool
-        Accept only ``Host`` headers naming a loopback host (set when bound to loopback).
+    def __init__(self, session: ViewerSession) -> None:
+        self.session = session
+        self.n_frames = session.trial.n_frames
 
-    Returns
-    -------
-    Starlette
-    """
-    n_frames = session.trial.n_frames
-
-    def frame_of(value: Any) -> int:
+    def frame(self, value: Any) -> int:
+        """Return the frame index ``value`` names."""
         try:
             k = int(value)
         except (TypeError, ValueError):
             raise _error(400, f"frame: expected an integer, got {value!r}") from None
-        if not 0 <= k < n_frames:
-            raise _error(404, f"frame {k}: the trial has frames 0..{n_frames - 1}")
+        if not 0 <= k < self.n_frames:
+            raise _error(404, f"frame {k}: the trial has frames 0..{self.n_frames - 1}")
         return k
 
-    def bone_of(name: str) -> str:
-        if name not in session.bones:
+    def bone(self, name: str) -> str:
+        """Return ``name`` when it is a bone of the trial."""
+        if name not in self.session.bones:
             raise _error(404, f"bone {name!r}: not a bone of the trial")
         return name
 
-    def camera_of(name: str) -> str:
-        if name not in session.trial.cameras:
+    def camera(self, name: str) -> str:
+        """Return ``name`` when it is a camera of the trial."""
+        if name not in self.session.trial.cameras:
             raise _error(404, f"camera {name!r}: not a camera of the trial")
         return name
 
-    async def index(request: Request) -> Response:
-        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+
+def _view_routes(session: ViewerSession, check: _Checks) -> list[Route]:
+    """Return the routes of what the page shows: meta, series, frames, contours, views."""
 
     async def meta(request: Request) -> Response:
         return JSONResponse(session.meta())
@@ -165,17 +160,17 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
         return JSONResponse(session.series())
 
     async def frame_state(request: Request) -> Response:
-        k = frame_of(request.path_params["frame"])
+        k = check.frame(request.path_params["frame"])
         with_contours = request.query_params.get("contours", "1") != "0"
         return JSONResponse(session.frame_state(k, contours=with_contours))
 
     async def contours(request: Request) -> Response:
-        k = frame_of(request.path_params["frame"])
+        k = check.frame(request.path_params["frame"])
         return Response(session.contour_bytes(k), media_type="application/octet-stream")
 
     def view(request: Request) -> Response:  # sync: runs in the thread pool (decoding)
-        k = frame_of(request.path_params["frame"])
-        cam = camera_of(request.path_params["camera"])
+        k = check.frame(request.path_params["frame"])
+        cam = check.camera(request.path_params["camera"])
         fmt = request.query_params.get("format", "jpeg")
         if fmt not in FORMATS:
             raise _error(400, f"format: expected one of {', '.join(FORMATS)}")
@@ -184,14 +179,27 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
                         headers={"Cache-Control": "private, max-age=3600"})
 
     async def landmarks(request: Request) -> Response:
-        k = frame_of(request.path_params["frame"])
-        bone = bone_of(request.path_params["bone"])
+        k = check.frame(request.path_params["frame"])
+        bone = check.bone(request.path_params["bone"])
         return JSONResponse(session.projected_landmarks(k, bone))
+
+    return [
+        Route("/api/meta", meta),
+        Route("/api/series", series),
+        Route("/api/frames/{frame}", frame_state),
+        Route("/api/frames/{frame}/contours", contours),
+        Route("/api/frames/{frame}/views/{camera}", view),
+        Route("/api/frames/{frame}/landmarks/{bone}", landmarks),
+    ]
+
+
+def _edit_routes(session: ViewerSession, check: _Checks) -> list[Route]:
+    """Return the routes that change the result: nudge, register, track, their jobs."""
 
     async def nudge(request: Request) -> Response:
         doc = await _body(request)
-        k = frame_of(_int(doc, "frame"))
-        bone = bone_of(_text(doc, "bone"))
+        k = check.frame(_int(doc, "frame"))
+        bone = check.bone(_text(doc, "bone"))
         axis = _text(doc, "axis")
         if axis not in NUDGE_AXES:
             raise _error(400, f"axis: expected one of {', '.join(NUDGE_AXES)}")
@@ -206,7 +214,7 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
 
     async def register(request: Request) -> Response:
         doc = await _body(request)
-        k = frame_of(_int(doc, "frame"))
+        k = check.frame(_int(doc, "frame"))
         try:
             return JSONResponse({"job": session.register_from_here(k)}, status_code=202)
         except LookupError as exc:
@@ -214,7 +222,7 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
 
     async def track(request: Request) -> Response:
         doc = await _body(request)
-        k = frame_of(_int(doc, "frame"))
+        k = check.frame(_int(doc, "frame"))
         direction = doc.get("direction", "forward")
         if direction not in ("forward", "backward"):
             raise _error(400, "direction: expected forward or backward")
@@ -241,13 +249,25 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
         session.jobs.cancel(job.id)
         return JSONResponse(job.to_json())
 
+    return [
+        Route("/api/nudge", nudge, methods=["POST"]),
+        Route("/api/register", register, methods=["POST"]),
+        Route("/api/track", track, methods=["POST"]),
+        Route("/api/jobs/{job}", job_state),
+        Route("/api/jobs/{job}/cancel", job_cancel, methods=["POST"]),
+    ]
+
+
+def _pick_routes(session: ViewerSession, check: _Checks) -> list[Route]:
+    """Return the routes of the landmark picks (list, add, remove)."""
+
     async def picks(request: Request) -> Response:
         if request.method == "GET":
             return JSONResponse(session.picks_json())
         doc = await _body(request)
-        k = frame_of(_int(doc, "frame"))
-        bone = bone_of(_text(doc, "bone"))
-        cam = camera_of(_text(doc, "camera"))
+        k = check.frame(_int(doc, "frame"))
+        bone = check.bone(_text(doc, "bone"))
+        cam = check.camera(_text(doc, "camera"))
         landmark = _text(doc, "landmark")
         u, v = _number(doc, "u"), _number(doc, "v")
         try:
@@ -257,11 +277,19 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
 
     async def picks_remove(request: Request) -> Response:
         doc = await _body(request)
-        k = frame_of(_int(doc, "frame"))
+        k = check.frame(_int(doc, "frame"))
         return JSONResponse(session.remove_pick(
-            k, bone_of(_text(doc, "bone")), _text(doc, "landmark"),
-            camera_of(_text(doc, "camera"))))
+            k, check.bone(_text(doc, "bone")), _text(doc, "landmark"),
+            check.camera(_text(doc, "camera"))))
 
+    return [
+        Route("/api/picks", picks, methods=["GET", "POST"]),
+        Route("/api/picks/remove", picks_remove, methods=["POST"]),
+    ]
+
+
+def _file_route(session: ViewerSession) -> Route:
+    """Return the route of the trial's and the result's files (inside their folders only)."""
     roots = {"trial": session.trial.root.resolve(), "result": session.result.folder.resolve()}
 
     async def files(request: Request) -> Response:
@@ -274,23 +302,35 @@ def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlett
             raise _error(404, "no such file")
         return FileResponse(target)
 
+    return Route("/files/{root}/{path:path}", files)
+
+
+def build_app(session: ViewerSession, *, loopback_only: bool = True) -> Starlette:
+    """Return the Starlette application serving ``session``.
+
+    Parameters
+    ----------
+    session : ViewerSession
+        The viewed trial and result.
+    loopback_only : bool
+        Accept only ``Host`` headers naming a loopback host (set when bound to loopback).
+
+    Returns
+    -------
+    Starlette
+    """
+    check = _Checks(session)
+
+    async def index(request: Request) -> Response:
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+
     routes = [
         Route("/", index),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
-        Route("/api/meta", meta),
-        Route("/api/series", series),
-        Route("/api/frames/{frame}", frame_state),
-        Route("/api/frames/{frame}/contours", contours),
-        Route("/api/frames/{frame}/views/{camera}", view),
-        Route("/api/frames/{frame}/landmarks/{bone}", landmarks),
-        Route("/api/nudge", nudge, methods=["POST"]),
-        Route("/api/register", register, methods=["POST"]),
-        Route("/api/track", track, methods=["POST"]),
-        Route("/api/jobs/{job}", job_state),
-        Route("/api/jobs/{job}/cancel", job_cancel, methods=["POST"]),
-        Route("/api/picks", picks, methods=["GET", "POST"]),
-        Route("/api/picks/remove", picks_remove, methods=["POST"]),
-        Route("/files/{root}/{path:path}", files),
+        *_view_routes(session, check),
+        *_edit_routes(session, check),
+        *_pick_routes(session, check),
+        _file_route(session),
     ]
     middleware = []
     if loopback_only:
