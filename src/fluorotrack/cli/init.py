@@ -36,23 +36,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from fluorotrack.cli._common import emit_json, info, progress
-    from fluorotrack.io.frame_range import parse_frame_range
-    from fluorotrack.io.trial import load_trial
-    from fluorotrack.pipeline.initialize import init_options, initialize
+    from fluorotrack.cli._common import ConsoleReporter, emit_json, info
+    from fluorotrack.pipeline.initialize import InitTrialOptions, init_trial
 
-    trial = load_trial(args.trial)
-    frames = list(parse_frame_range(args.frame, trial.n_frames))
-    overrides = {}
-    if args.orientation_deg is not None:
-        overrides["orientation_deg"] = args.orientation_deg
-    options = init_options(trial, overrides)
-    how = f"picks {args.picks}" if args.picks is not None else (
-        f"group search, orientations within {options.orientation_deg:g} deg")
-    info(f"initialising {len(frames)} frame(s) of {trial.name}: {', '.join(trial.bones)} ({how})")
-    with progress("init", len(frames)) as advance:
-        result = initialize(trial, args.output, frames, picks=args.picks, options=options,
-                            overlays=not args.no_overlays, on_frame=lambda r: advance())
+    options = InitTrialOptions(frames=args.frame, picks=args.picks,
+                               orientation_deg=args.orientation_deg,
+                               overlays=not args.no_overlays)
+    result = init_trial(args.trial, args.output, options, reporter=ConsoleReporter())
     for k, r in result.results.items():
         parts = ", ".join(f"{b} {r.scores[b]:.3f} ({r.confidence[b]:.2f})" for b in r.poses)
         info(f"frame {k} [{r.method}, {r.seconds['total']:.1f} s]: score (confidence) {parts}")

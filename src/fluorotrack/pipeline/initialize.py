@@ -29,6 +29,7 @@ from fluorotrack.initialization.find import (
 )
 from fluorotrack.initialization.search import InitOptions
 from fluorotrack.io.picks import group_picks, read_picks_csv
+from fluorotrack.pipeline.progress import SILENT, Reporter
 from fluorotrack.registration.options import recommended_settings
 from fluorotrack.registration.solve import (
     FrameRegistrar,
@@ -233,3 +234,64 @@ def initialize(
                                              for c, s in trial.camera_settings.items()})
         pngs = dict(written["png"])
     return InitRun(results, poses_path, jsonl, pngs, options.to_dict())
+
+
+@dataclass(frozen=True)
+class InitTrialOptions:
+    """What ``fluorotrack init`` lets a user choose.
+
+    Attributes
+    ----------
+    frames : str or None
+        A ``--frame`` range (:func:`fluorotrack.io.frame_range.parse_frame_range`); None: all.
+    picks : Path or None
+        A picks.csv (``fluorotrack-picks/1``): those bones start from the picks.
+    orientation_deg : float or None
+        Search only orientations within this angle of the reference; None: the trial's
+        ``[init]`` table.
+    overlays : bool
+        Write ``overlays/overlay_NNNN.png``.
+    """
+
+    frames: str | None = None
+    picks: Path | None = None
+    orientation_deg: float | None = None
+    overlays: bool = True
+
+
+def init_trial(trial_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+               options: InitTrialOptions | None = None, *,
+               reporter: Reporter = SILENT) -> InitRun:
+    """Load a trial and run :func:`initialize` on its chosen frames (``fluorotrack init``).
+
+    Parameters
+    ----------
+    trial_path : path-like
+        Trial folder or its ``trial.toml``.
+    out_dir : path-like
+        Output folder.
+    options : InitTrialOptions, optional
+    reporter : Reporter
+        Receives a message (frames, bones, how they are found) and the frames' progress.
+
+    Returns
+    -------
+    InitRun
+    """
+    from fluorotrack.io.frame_range import parse_frame_range
+    from fluorotrack.io.trial import load_trial
+
+    options = options or InitTrialOptions()
+    trial = load_trial(trial_path)
+    frames = list(parse_frame_range(options.frames, trial.n_frames))
+    overrides = {}
+    if options.orientation_deg is not None:
+        overrides["orientation_deg"] = options.orientation_deg
+    init = init_options(trial, overrides)
+    how = f"picks {options.picks}" if options.picks is not None else (
+        f"group search, orientations within {init.orientation_deg:g} deg")
+    reporter.message(f"initialising {len(frames)} frame(s) of {trial.name}: "
+                     f"{', '.join(trial.bones)} ({how})")
+    with reporter.progress("init", len(frames)) as advance:
+        return initialize(trial, out_dir, frames, picks=options.picks, options=init,
+                          overlays=options.overlays, on_frame=lambda r: advance())
