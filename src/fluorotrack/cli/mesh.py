@@ -31,7 +31,6 @@ The landmarks file (``--landmarks``) is JSON::
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -141,31 +140,6 @@ def _parse_seeds(items: list[str]) -> dict[str, np.ndarray]:
     return seeds
 
 
-def _read_landmarks(path: Path | None) -> dict[str, dict[str, Any]]:
-    if path is None:
-        return {}
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
-    except ValueError as exc:
-        raise InputError(f"{path}: invalid JSON: {exc}") from None
-    if not isinstance(doc, dict):
-        raise InputError(f"{path}: expected an object bone -> {{recipe, points}}")
-    out = {}
-    for bone, entry in doc.items():
-        if not isinstance(entry, dict) or "recipe" not in entry or "points" not in entry:
-            raise InputError(f"{path}: {bone}: expected {{\"recipe\": ..., \"points\": {{...}}}}")
-        points = {}
-        for name, value in dict(entry["points"]).items():
-            p = np.asarray(value, dtype=float)
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
-                raise InputError(f"{path}: {bone}.points.{name}: must be [x, y, z]")
-            points[str(name)] = p
-        out[str(bone)] = {"recipe": str(entry["recipe"]), "points": points}
-    return out
-
-
 def _report(results: dict[str, Any]) -> None:
     from rich.table import Table
 
@@ -189,12 +163,13 @@ def _report(results: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``mesh``."""
+    from fluorotrack.io.meshes import read_landmark_file
     from fluorotrack.models.anatomy import VERTEBRA_REFERENCE_LPS
     from fluorotrack.pipeline.meshes import MeshOptions, mesh_bones, mesh_demo
 
     if args.faces < 100:
         raise InputError(f"--faces: must be at least 100, got {args.faces}")
-    landmarks = _read_landmarks(args.landmarks)
+    landmarks = read_landmark_file(args.landmarks) if args.landmarks is not None else {}
     reporter = ConsoleReporter()
     if args.demo:
         if args.ct is not None or args.labels or args.threshold is not None or args.landmarks:

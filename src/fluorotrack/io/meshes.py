@@ -15,7 +15,8 @@ stored beside it in ``<mesh without suffix>.frame.json``::
 
 :func:`load_bone_model` reads the mesh and its frame file; without a frame file the model
 computes its inertia frame (:meth:`fluorotrack.models.bone.BoneModel.from_mesh`): this module
-reads and writes files only.
+reads and writes files only. :func:`read_landmark_file` reads the landmarks JSON of
+``fluorotrack mesh --landmarks``.
 """
 
 from __future__ import annotations
@@ -291,6 +292,47 @@ def read_frame_file(path: str | os.PathLike[str]) -> dict[str, Any]:
     else:
         doc["landmarks"] = None
     return doc
+
+
+def read_landmark_file(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
+    """Read a landmarks JSON file of ``fluorotrack mesh --landmarks``.
+
+    Parameters
+    ----------
+    path : path-like
+        ``{bone: {"recipe": ..., "points": {name: [x, y, z]}}}`` (world mm).
+
+    Returns
+    -------
+    dict
+        Per bone ``{"recipe": str, "points": {name: (3,) array}}``.
+
+    Raises
+    ------
+    InputError
+        An unreadable file, invalid JSON, or an entry of another shape.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+    except ValueError as exc:
+        raise InputError(f"{path}: invalid JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: expected an object bone -> {{recipe, points}}")
+    out = {}
+    for bone, entry in doc.items():
+        if not isinstance(entry, dict) or "recipe" not in entry or "points" not in entry:
+            raise InputError(f"{path}: {bone}: expected {{\"recipe\": ..., \"points\": {{...}}}}")
+        points = {}
+        for name, value in dict(entry["points"]).items():
+            p = np.asarray(value, dtype=float)
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                raise InputError(f"{path}: {bone}.points.{name}: must be [x, y, z]")
+            points[str(name)] = p
+        out[str(bone)] = {"recipe": str(entry["recipe"]), "points": points}
+    return out
 
 
 def load_bone_model(mesh_path: str | os.PathLike[str], name: str) -> BoneModel:
