@@ -111,14 +111,10 @@ def read_cameras_toml(path: str | os.PathLike[str]) -> dict[str, CameraEntry]:
         A missing file, invalid TOML, no camera table, or a malformed key (named with the
         file and the table).
     """
+    from fluorotrack.io.toml_text import read_toml
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: invalid TOML: {exc}") from None
-    return cameras_from_doc(doc, path)
+    return cameras_from_doc(read_toml(path), path)
 
 
 def cameras_from_doc(doc: Mapping[str, Any], path: Path) -> dict[str, CameraEntry]:

@@ -1,11 +1,32 @@
-"""TOML text as fluorotrack writes it: tomli_w, with matrices one row a line."""
+"""TOML text as fluorotrack writes it (tomli_w, with matrices one row a line) and reads it."""
 
 from __future__ import annotations
 
+import os
 import re
 import tomllib
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
+
+from fluorotrack.errors import InputError
+
+
+def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Parse a TOML file.
+
+    Raises
+    ------
+    InputError
+        ``"<path>: no such file"`` or ``"<path>: invalid TOML: ..."``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: invalid TOML: {exc}") from None
 
 
 def dumps_toml(doc: Mapping[str, Any]) -> str:

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 
 from fluorotrack.errors import InputError
-from fluorotrack.io._files import atomic_write_text
 from fluorotrack.pipeline.progress import SILENT, Reporter
 
 POSE_FORMATS = ("poses", "tra", "xmalab-rb")
@@ -246,16 +245,10 @@ Cam = tuple[np.ndarray, int | None, int | None]
 
 
 def _read_cameras_toml(path: Path, trapezoids: dict[str, np.ndarray]) -> dict[str, Cam]:
-    import tomllib
-
+    from fluorotrack.io.toml_text import read_toml
     from fluorotrack.io.trial import TRIAL_FORMAT, load_trial
 
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: invalid TOML: {exc}") from None
+    doc = read_toml(path)
     if doc.get("format") == TRIAL_FORMAT:
         trial = load_trial(path)
         for n, settings in trial.camera_settings.items():
@@ -325,13 +318,11 @@ def _write_cameras(
     if src_fmt == "cameras-toml":
         selected = _select(cams, options.camera, "camera", options.inputs[0])
     if fmt == "cameras-toml":
-        from fluorotrack.io.cameras import CameraEntry, dumps_cameras_toml
+        from fluorotrack.io.cameras import CameraEntry, write_cameras_toml
 
         entries = [CameraEntry(name, P, w, h, trapezoids.get(name))
                    for name, (P, w, h) in selected.items()]
-        options.output.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(options.output, dumps_cameras_toml(entries))
-        return [options.output]
+        return [write_cameras_toml(options.output, entries)]
     if fmt == "xmalab-dlt":
         missing = [n for n, (_, _, h) in selected.items() if h is None]
         if missing:

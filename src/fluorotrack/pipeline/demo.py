@@ -40,6 +40,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from fluorotrack.io._files import atomic_write_text
 from fluorotrack.pipeline.demo_steps import (
     QUICK,
     TRIALS,
@@ -174,5 +175,5 @@ def run_demo(
         if o is not None and o.ok and o.outputs and Path(o.outputs[0]).is_file():
             run.tables[role] = Path(o.outputs[0]).read_text(encoding="utf-8")
     run.index = write_demo_index(run)
-    (out / "demo.json").write_text(json.dumps(run.to_json(), indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(out / "demo.json", json.dumps(run.to_json(), indent=2) + "\n")
     return run

@@ -19,7 +19,7 @@ import numpy as np
 import tomli_w
 
 from fluorotrack.errors import FluorotrackError, InputError
-from fluorotrack.io._files import json_safe
+from fluorotrack.io._files import atomic_write_bytes, atomic_write_text, json_safe
 from fluorotrack.pipeline.progress import Reporter
 from fluorotrack.pipeline.steps import StepOutcome, StepUnavailable
 
@@ -187,7 +187,7 @@ def calibrate_step(folder: Path, out: Path,
             entry["trapezoid"] = np.asarray(cam["trapezoid"], float).tolist()
         doc["cameras"][name] = entry
     path = out / "cameras.demo.json"
-    path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
     data = {
         "cameras": {n: {k: v for k, v in c.items() if k != "projection"
                         and isinstance(v, int | float | str | None)}
@@ -229,7 +229,7 @@ def write_calibrated_trial(trial_toml: Path, cameras_json: Path) -> Path:
     doc["description"] = (str(doc.get("description", "")) + " [cameras from fluorotrack "
                           "calibrate, fluorotrack demo]").strip()
     out = trial_toml.with_name("trial.calibrated.toml")
-    out.write_bytes(tomli_w.dumps(doc).encode("utf-8"))
+    atomic_write_bytes(out, tomli_w.dumps(doc).encode("utf-8"))
     load_trial(out)
     return out
 

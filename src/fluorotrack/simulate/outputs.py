@@ -17,7 +17,7 @@ import tifffile
 import tomli_w
 
 from fluorotrack.imaging.drr import RayGeometry
-from fluorotrack.io._files import atomic_path
+from fluorotrack.io._files import atomic_path, atomic_write_bytes, atomic_write_text
 from fluorotrack.io.images import write_tiff16
 from fluorotrack.io.xmalab import write_frame_spec
 from fluorotrack.models.bone import BoneModel
@@ -134,7 +134,7 @@ def write_calibration(
                 (folder / rel_ref).parent.mkdir(parents=True, exist_ok=True)
                 rows = ["name,u,v"] + [f"{names[i]},{c[0]:.3f},{c[1]:.3f}"
                                        for i, c in zip(pick, clicks, strict=True)]
-                (folder / rel_ref).write_text("\n".join(rows) + "\n", encoding="utf-8")
+                atomic_write_text(folder / rel_ref, "\n".join(rows) + "\n")
                 entry["references"][cam] = rel_ref
                 n_refs.append(len(pick))
         if not entry["references"]:
@@ -143,5 +143,5 @@ def write_calibration(
         if progress is not None:
             progress(1)
     doc["placements"] = placements
-    (folder / "calibration.toml").write_bytes(tomli_w.dumps(doc).encode("utf-8"))
+    atomic_write_bytes(folder / "calibration.toml", tomli_w.dumps(doc).encode("utf-8"))
     return {"placements": len(placements), "min_references": min(n_refs) if n_refs else 0}

@@ -34,7 +34,8 @@ import numpy as np
 from fluorotrack.data import VERTEBRAE
 from fluorotrack.errors import InputError
 from fluorotrack.imaging.drr import MU_STEEL_60KEV, RayGeometry, render_spheres
-from fluorotrack.io.cameras import CameraEntry, dumps_cameras_toml
+from fluorotrack.io._files import atomic_write_text
+from fluorotrack.io.cameras import CameraEntry, write_cameras_toml
 from fluorotrack.io.meshes import frame_file_for, load_bone_model
 from fluorotrack.io.poses import PoseRow, write_poses_csv
 from fluorotrack.io.trial import write_trial
@@ -333,9 +334,9 @@ def simulate(
     }
     truth_dir = out / "truth"
     truth_dir.mkdir(parents=True, exist_ok=True)
-    (truth_dir / "cameras.toml").write_text(dumps_cameras_toml(
-        [CameraEntry(n, c.P, int(c.width), int(c.height)) for n, c in cameras.items()]),
-        encoding="utf-8")
+    write_cameras_toml(truth_dir / "cameras.toml",
+                       [CameraEntry(n, c.P, int(c.width), int(c.height))
+                        for n, c in cameras.items()])
 
     if not calibration_only:
         summary.update(_simulate_frames(out, options, preset, scene, rays, cameras, chain,
@@ -347,7 +348,7 @@ def simulate(
             np.random.default_rng([options.seed, 3]), progress)
         summary["seconds"]["calibration"] = time.perf_counter() - t0
     summary["seconds"]["total"] = time.perf_counter() - t_start
-    (out / "simulation.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    atomic_write_text(out / "simulation.json", json.dumps(summary, indent=2))
     summary["output"] = str(out)
     return summary
 

@@ -192,9 +192,5 @@ class EditableResult:
         rows = sorted(self.rows.values(),
                       key=lambda r: (r.frame, order.get(r.bone, len(order)), r.bone))
         self.folder.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        write_poses_csv(tmp, rows, self.columns)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
+        write_poses_csv(self.path, rows, self.columns)  # atomic (io._files)
 
