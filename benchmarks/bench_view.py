@@ -62,8 +62,16 @@ def _trial(binning: int, frames: int, given: str | None) -> Path:
 
 
 def _get(conn: http.client.HTTPConnection, path: str) -> bytes:
-    conn.request("GET", path)
-    resp = conn.getresponse()
+    try:
+        conn.request("GET", path)
+        resp = conn.getresponse()
+    except (http.client.RemoteDisconnected, ConnectionResetError, BrokenPipeError):
+        # The server closed a keep-alive connection left idle past its timeout (uvicorn: 5 s,
+        # e.g. while another request of the warm-up compiled numba kernels): ask again on a
+        # fresh connection, as a browser does.
+        conn.close()
+        conn.request("GET", path)
+        resp = conn.getresponse()
     body = resp.read()
     if resp.status != 200:
         raise RuntimeError(f"GET {path}: {resp.status} {body[:200]!r}")
