@@ -36,6 +36,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "volume, else pathlength; penalty in the last stage)",
     )  # fmt: skip
     parser.add_argument(
+        "--optimizer", choices=("analytic", "fd"), default=None,
+        help="analytic: joint L-BFGS-B on analytic gradients, coarse to fine; fd: BFGS on "
+        "finite differences (default: the trial's [registration] optimizer, else analytic "
+        "wherever every term has a gradient: the drr similarity with every bone's volume)",
+    )  # fmt: skip
+    parser.add_argument(
         "--no-penalty", action="store_true", help="leave out the penetration penalty of Eq. 2"
     )
     parser.add_argument(
@@ -50,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
 
     options = RegisterOptions(frames=args.frames, initial=args.initial,
                               similarity=args.similarity, use_penalty=not args.no_penalty,
-                              overwrite=args.overwrite)
+                              optimizer=args.optimizer, overwrite=args.overwrite)
     run_ = register_trial(args.trial, args.output, options, reporter=ConsoleReporter())
     summary = run_.to_json()
     info(

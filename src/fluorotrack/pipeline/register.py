@@ -30,6 +30,9 @@ class RegisterOptions:
         ``[registration]`` table, else the recommended settings.
     use_penalty : bool
         False leaves out the penetration penalty of Eq. 2.
+    optimizer : str or None
+        ``analytic`` or ``fd``; None: the trial's ``[registration] optimizer``, else
+        ``auto`` (analytic wherever every term of the objective has a gradient).
     overwrite : bool
         Replace the results already in the output folder (of register, track or another
         run); without it such a folder is refused (:class:`~fluorotrack.io.run_folder.RunFolder`).
@@ -39,6 +42,7 @@ class RegisterOptions:
     initial: Path | None = None
     similarity: str | None = None
     use_penalty: bool = True
+    optimizer: str | None = None
     overwrite: bool = False
 
 
@@ -150,6 +154,8 @@ def register_settings(trial_path: str | os.PathLike[str], options: RegisterOptio
                                defaults=recommended_settings(trial))
     if not options.use_penalty:
         table["use_penalty"] = False
+    if options.optimizer is not None:
+        table["optimizer"] = options.optimizer
     reg_options = RegistrationOptions.from_mapping(table,
                                                    source=f"{trial.path}: [registration]")
     return trial, list(parse_frame_range(options.frames, trial.n_frames)), reg_options

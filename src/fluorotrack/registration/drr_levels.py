@@ -108,6 +108,9 @@ class DrrLevels:
         if volume is None:
             return None
         opt = self.options
+        # snapped to steps of 2.5 % so that frames whose initial poses differ a little reuse
+        # the points (resampling a bone's volume costs more than a whole analytic solve)
+        spacing_mm = float(np.exp(np.round(np.log(spacing_mm) * 40.0) / 40.0))
         key = ("drr_points", round(spacing_mm, 4), opt.drr_margin_mm, opt.drr_taper_mm)
         bone = self.bones[index]
         cached = bone.extra.get(key)
@@ -126,6 +129,7 @@ class DrrLevels:
         *,
         coarse: bool,
         fields: Mapping[str, np.ndarray | None] | None = None,
+        context: bool = True,
     ) -> DrrSimilarity:
         """Return the ``drr`` similarity of a frame at the coarse or the fine level.
 
@@ -143,6 +147,8 @@ class DrrLevels:
             Full-resolution exposed fields of the frames
             (:func:`fluorotrack.imaging.field.exposed_field`); with the bones' truncated
             ends they fix the pixels the correlations use (:mod:`.drr_masks`).
+        context : bool, optional
+            Passed to :class:`~.drr_similarity.DrrSimilarity` (False: the analytic path).
         """
         opt = self.options
         pixel_mm = opt.drr_coarse_pixel_mm if coarse and opt.drr_coarse_pixel_mm > 0 \
@@ -168,5 +174,5 @@ class DrrLevels:
             images, cameras, self.bones, att, initial, sigma=opt.drr_sigma,
             measure=opt.drr_measure, roi_margin_px=opt.roi_margin_px / b,
             roi_margin_frac=opt.roi_margin_frac, valid=valid,
-            pixel_mm=b / self.px_per_mm(initial),
+            pixel_mm=b / self.px_per_mm(initial), context=context,
         )

@@ -160,6 +160,10 @@ class DrrSimilarity:
         field, away from truncated bone ends); a camera without one uses every pixel.
     pixel_mm : float, optional
         Size of a pixel of ``images`` at the bones, mm (:meth:`preferred_shifts_mm`).
+    context : bool, optional
+        False: render nothing here (no neighbours' context, candidate 0 until
+        :attr:`chosen` is set): for :class:`~.drr_gradient.DrrTerm`, which renders every
+        bone where it is and chooses the candidates itself.
     """
 
     def __init__(
@@ -176,6 +180,7 @@ class DrrSimilarity:
         roi_margin_frac: float = 0.1,
         valid: Mapping[str, np.ndarray | None] | None = None,
         pixel_mm: float = 1.0,
+        context: bool = True,
     ) -> None:
         if measure not in DRR_MEASURES:
             raise ValueError(f"measure: {measure!r} is not one of {DRR_MEASURES}")
@@ -205,8 +210,9 @@ class DrrSimilarity:
                                       index=index)
             self.views.append(per_cam)
         self.chosen = dict.fromkeys(self.camera_names, 0)
-        self.set_context(initial)
-        self._choose_candidates(initial)
+        if context:
+            self.set_context(initial)
+            self._choose_candidates(initial)
 
     def rois(self, bone_index: int) -> dict[str, Roi]:
         """Return the fixed region of interest of a bone in each camera that sees it."""

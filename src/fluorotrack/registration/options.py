@@ -24,6 +24,10 @@ SIMILARITY_MODES = ("paper", "gaussian", "gradient", "pathlength", "drr")
 #: :func:`~.drr_similarity.attenuation_candidates`).
 INTENSITY_MODES = ("log", "linear", "auto", "log-dark", "log-bright", "linear-dark",
                    "linear-bright")
+#: Optimisers: ``"analytic"`` (joint L-BFGS-B on analytic gradients, :mod:`.solver`),
+#: ``"fd"`` (BFGS on finite differences, :mod:`.optimizer`), ``"auto"``: analytic where
+#: every term of the objective has a gradient (:func:`analytic_available`), else fd.
+OPTIMIZERS = ("auto", "analytic", "fd")
 
 #: Settings of ``fluorotrack register`` when neither ``--similarity`` nor the trial's
 #: ``[registration]`` table chooses a similarity: the most accurate setting measured on
@@ -191,6 +195,14 @@ class RegistrationOptions:
         ``"drr"`` mode: a bone whose DRR, shifted in some view by more than ``agree_mm``
         (mm at the bone, searched up to twice that), scores higher in that view by more than
         ``agree_gain`` is ``disagree`` (:mod:`.bone_status`; ``agree_mm = 0``: not checked).
+    optimizer : str
+        ``"auto"`` (default), ``"analytic"`` or ``"fd"`` (:data:`OPTIMIZERS`).
+    analytic_ftol, analytic_gtol : float
+        Stopping rules of each level of the analytic solve: relative decrease of one
+        iteration, largest gradient component (:mod:`.solver`).
+    analytic_coarse_iterations : int
+        Iteration cap of the coarse level of the analytic solve (the fine level uses
+        ``max_iterations``).
     """
 
     mu: float = 1000.0
@@ -237,6 +249,10 @@ class RegistrationOptions:
     score_drop_tolerance: float = 0.02
     agree_mm: float = 1.5
     agree_gain: float = 0.02
+    optimizer: str = "auto"
+    analytic_ftol: float = 1e-6
+    analytic_gtol: float = 1e-4
+    analytic_coarse_iterations: int = 30
 
     def __post_init__(self) -> None:
         self.steps = tuple(float(s) for s in self.steps)
@@ -284,8 +300,38 @@ class RegistrationOptions:
             raise InputError("[registration] agree_mm, agree_gain: must be >= 0")
         if self.mu < 0:
             raise InputError(f"[registration] mu: must be >= 0, got {self.mu}")
-        if self.max_iterations < 1:
+        if self.max_iterations < 1 or self.analytic_coarse_iterations < 1:
             raise InputError("[registration] max_iterations: must be >= 1")
+        if self.optimizer not in OPTIMIZERS:
+            raise InputError(
+                f"[registration] optimizer: {self.optimizer!r} is not one of {OPTIMIZERS}"
+            )
+        if not (self.analytic_ftol > 0 and self.analytic_gtol > 0):
+            raise InputError("[registration] analytic_ftol, analytic_gtol: must be > 0")
+
+    def analytic_problem(self, has_volume: list[bool]) -> str | None:
+        """Return why the analytic optimiser cannot serve these settings, or None.
+
+        Parameters
+        ----------
+        has_volume : list of bool
+            Per bone, whether it has a CT volume.
+        """
+        if self.similarity != "drr":
+            return f"the {self.similarity!r} similarity has no analytic gradient"
+        if self.drr_edge_weight > 0:
+            return "the edge term (drr_edge_weight > 0) has no analytic gradient"
+        if not all(has_volume):
+            return "a bone without a CT volume is rendered as a mesh path length, which " \
+                "has no analytic gradient"
+        return None
+
+    def use_analytic(self, has_volume: list[bool]) -> bool:
+        """Whether to solve with the analytic optimiser (``"analytic"`` where it can)."""
+        problem = self.analytic_problem(has_volume)
+        if self.optimizer == "analytic" and problem is not None:
+            raise InputError(f"[registration] optimizer: 'analytic' impossible: {problem}")
+        return self.optimizer != "fd" and problem is None
 
     @classmethod
     def from_mapping(

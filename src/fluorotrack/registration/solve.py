@@ -33,7 +33,7 @@ the similarity's regions of interest from the initial poses and runs
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import cv2
@@ -41,7 +41,6 @@ import numpy as np
 
 from fluorotrack.errors import InputError
 from fluorotrack.geometry.camera import Camera
-from fluorotrack.geometry.transforms import compose, params_to_transform
 from fluorotrack.imaging.edges import (
     PAPER_MIN_CONTOUR_PX,
     PAPER_MIN_EDGE_PX,
@@ -57,9 +56,13 @@ from fluorotrack.models.sdf import penetration_depth
 from fluorotrack.models.volume import Volume
 from fluorotrack.registration.bone_status import bone_status
 from fluorotrack.registration.contours import offset_bone
+from fluorotrack.registration.drr_gradient import DrrTerm
 from fluorotrack.registration.drr_levels import DrrLevels, full_scale
 from fluorotrack.registration.drr_similarity import DrrSimilarity, SumSimilarity
-from fluorotrack.registration.optimizer import fd_bfgs
+from fluorotrack.registration.fd_term import PenaltyTerm
+from fluorotrack.registration.frame_problem import FrameProblem
+from fluorotrack.registration.objective import FrameObjective
+from fluorotrack.registration.optimizer import OptimizerResult, fd_bfgs
 from fluorotrack.registration.options import (  # noqa: F401  (re-exported)
     RECOMMENDED_SETTINGS,
     SIMILARITY_MODES,
@@ -69,6 +72,7 @@ from fluorotrack.registration.penalty import PenetrationPenalty
 from fluorotrack.registration.result import FrameResult, PreparedFrame
 from fluorotrack.registration.sanity import check_geometry, refuse_unmeasurable, result_problems
 from fluorotrack.registration.similarity import EdgeSimilarity, PathLengthSimilarity
+from fluorotrack.registration.solver import Level, PoseParameters, solve_levels
 
 
 def _setting(settings: Any, key: str) -> Any:
@@ -312,10 +316,30 @@ class FrameRegistrar:
                 pairs.append((a, b))
         return pairs
 
+    def _initial_poses(self, initial: Mapping[str, np.ndarray], frame: int
+                       ) -> tuple[list[np.ndarray], Any]:
+        names = list(self.bones)
+        missing = [n for n in names if n not in initial]
+        if missing:
+            raise InputError(f"initial poses: no pose for bone(s) {', '.join(missing)}")
+        tf0 = []
+        for n in names:
+            tf = np.asarray(initial[n], dtype=np.float64)
+            if tf.shape != (4, 4) or not np.all(np.isfinite(tf)):
+                raise InputError(f"initial pose of {n}: expected a finite (4, 4) matrix")
+            tf0.append(tf)
+        before = check_geometry(self.cameras, self.bones, dict(zip(names, tf0, strict=True)),
+                                when=f"at the initial pose of frame {frame}")
+        refuse_unmeasurable(before)
+        return tf0, before
+
     def register(
         self, prepared: PreparedFrame, initial: Mapping[str, np.ndarray], *, frame: int = 0
     ) -> FrameResult:
         """Register every bone of a prepared frame from initial poses.
+
+        The joint analytic solve (:mod:`.solver`) where the options allow it
+        (:meth:`RegistrationOptions.use_analytic`), else BFGS on finite differences.
 
         Parameters
         ----------
@@ -331,100 +355,96 @@ class FrameRegistrar:
         FrameResult
         """
         start = time.perf_counter()
-        names = list(self.bones)
-        missing = [n for n in names if n not in initial]
-        if missing:
-            raise InputError(f"initial poses: no pose for bone(s) {', '.join(missing)}")
-        tf0 = []
-        for n in names:
-            tf = np.asarray(initial[n], dtype=np.float64)
-            if tf.shape != (4, 4) or not np.all(np.isfinite(tf)):
-                raise InputError(f"initial pose of {n}: expected a finite (4, 4) matrix")
-            tf0.append(tf)
-        before = check_geometry(self.cameras, self.bones, dict(zip(names, tf0, strict=True)),
-                                when=f"at the initial pose of frame {frame}")
-        refuse_unmeasurable(before)
-        bones = [self.bones[n] for n in names]
-        centres = [tf[:3, :3] @ b.centroid + tf[:3, 3] for tf, b in zip(tf0, bones, strict=True)]
-        radius = np.array([self._radius[n] for n in names])
+        tf0, before = self._initial_poses(initial, frame)
+        problem = FrameProblem(self, tf0)
         sim = self.similarity(prepared, tf0)
-        current = [sim]
+        problem.set_similarity(sim)
+        initial_objective = problem.objective(problem.x0)
+        initial_scores = [sim.score(i, tf0[i]) for i in range(len(tf0))]
+        if self.options.use_analytic([v is not None for v in self.drr.volumes]):
+            run = self._solve_analytic(prepared, problem, sim)
+        else:
+            run = self._solve_fd(prepared, problem, sim)
+        return self._result(problem, sim, run, before, initial_objective, initial_scores,
+                            frame=frame, seconds=time.perf_counter() - start)
+
+    def _solve_fd(self, prepared: PreparedFrame, problem: FrameProblem, sim: Any
+                  ) -> OptimizerResult:
+        """BFGS on finite differences over the step schedule (:func:`~.optimizer.fd_bfgs`)."""
         opt = self.options
-        use_pen = opt.use_penalty and len(bones) > 1 and opt.mu > 0
-        penalised = [use_pen]
-        pairs = self._pairs(sim, tf0) if use_pen else []
-        partners: dict[int, list[tuple[int, int]]] = {i: [] for i in range(len(bones))}
-        for a, b in pairs:
-            partners[a].append((a, b))
-            partners[b].append((a, b))
-
-        def poses_of(x: np.ndarray, only: int | None = None) -> list[np.ndarray | None]:
-            blocks = x.reshape(-1, 6)
-            out: list[np.ndarray | None] = []
-            for i, blk in enumerate(blocks):
-                if only is not None and only != i and not any(
-                    i in pair for pair in partners[only]
-                ):
-                    out.append(None)
-                    continue
-                prm = np.concatenate([blk[:3], blk[3:] / radius[i]])
-                out.append(compose(params_to_transform(prm, centres[i]), tf0[i]))
-            return out
-
-        def depth(tfs: list, a: int, b: int) -> float:
-            return self.penalty.depth(bones[a], tfs[a], bones[b], tfs[b])
-
-        def objective(x: np.ndarray) -> float:
-            tfs = poses_of(x)
-            total = sum(current[0].score(i, tfs[i]) for i in range(len(bones)))
-            if penalised[0]:
-                total -= 2.0 * opt.mu * sum(depth(tfs, a, b) for a, b in pairs)
-            return -total
-
-        def block_objective(x: np.ndarray, i: int) -> float:
-            tfs = poses_of(x, only=i)
-            value = current[0].score(i, tfs[i])
-            if penalised[0]:
-                value -= 2.0 * opt.mu * sum(depth(tfs, a, b) for a, b in partners[i])
-            return -value
-
-        x0 = np.zeros(6 * len(bones))
-        initial_objective = -objective(x0)
-        initial_scores = [sim.score(i, tf0[i]) for i in range(len(bones))]
-        px_per_mm = self._px_per_mm(centres) if opt.pyramid else 0.0
+        tf0 = problem.tf0
+        px_per_mm = self._px_per_mm(problem.centres) if opt.pyramid else 0.0
         drr = opt.similarity == "drr"
         coarse_sim: list[Any] = []
         schedule = list(opt.steps) + [opt.steps[-1]] * (opt.drr_context_rounds - 1 if drr else 0)
-        x, stages, its, evals = x0, [], 0, 1
+        x, stages, its, evals = problem.x0, [], 0, 1
         res = None
         for k, h in enumerate(schedule):
             last = k >= len(opt.steps) - 1
-            penalised[0] = use_pen and (opt.penalty_stages == "all" or last)
+            problem.penalised = problem.use_pen and (opt.penalty_stages == "all" or last)
             blur = opt.pyramid_scale * h * px_per_mm if opt.pyramid else 0.0
             if drr and h >= 1.0 and opt.drr_coarse_pixel_mm > 0:
                 if not coarse_sim:
                     coarse_sim.append(self.similarity(prepared, tf0, coarse=True))
-                current[0] = coarse_sim[0]
+                problem.current = coarse_sim[0]
             elif blur > 0:
-                current[0] = self.similarity(prepared, tf0, blur_px=blur)
+                problem.current = self.similarity(prepared, tf0, blur_px=blur)
             else:
-                current[0] = sim
+                problem.current = sim
             if drr:
-                current[0].set_context(poses_of(x))
+                problem.current.set_context(problem.poses_of(x))
             res = fd_bfgs(
-                objective, x, steps=(h,), block_fun=block_objective, block_size=6,
-                max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
+                problem.fd_objective, x, steps=(h,), block_fun=problem.block_objective,
+                block_size=6, max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
                 max_step=opt.max_step,
             )
             x, its, evals = res.x, its + res.iterations, evals + res.evaluations
-            stages += [{**st, "blur_px": blur, "penalty": penalised[0]} for st in res.stages]
-        current[0] = sim
-        penalised[0] = use_pen
-        tfs = poses_of(x)
-        if drr:
-            sim.set_context(tfs)
+            stages += [{**st, "blur_px": blur, "penalty": problem.penalised}
+                       for st in res.stages]
         res.x, res.iterations, res.evaluations, res.stages = x, its, evals, stages
-        res.fun = objective(x)
+        return res
+
+    def _solve_analytic(self, prepared: PreparedFrame, problem: FrameProblem, sim: Any
+                        ) -> OptimizerResult:
+        """Joint L-BFGS-B on analytic gradients, coarse level then fine (:mod:`.solver`)."""
+        opt = self.options
+        bones = list(self.bones.values())
+        centroids = [b.centroid for b in bones]
+        penalty = PenaltyTerm(self.penalty, bones, problem.pairs, opt.mu) \
+            if problem.use_pen and problem.pairs else None
+
+        def level(name: str, drr: DrrSimilarity, penalised: bool, iterations: int) -> Level:
+            terms: list[tuple[float, Any]] = [(1.0, DrrTerm(drr, centroids))]
+            if penalised and penalty is not None:
+                terms.append((1.0, penalty))
+            return Level(name, FrameObjective(terms, len(bones)), max_iterations=iterations,
+                         ftol=opt.analytic_ftol, gtol=opt.analytic_gtol)
+
+        def levels() -> Iterator[Level]:
+            if opt.drr_coarse_pixel_mm > 0:
+                coarse = self.similarity(prepared, problem.tf0, coarse=True)
+                yield level("coarse", coarse, opt.penalty_stages == "all",
+                            opt.analytic_coarse_iterations)
+            yield level("fine", sim, True, opt.max_iterations)
+
+        params = PoseParameters(problem.tf0, np.array(problem.centres), problem.radius)
+        out = solve_levels(params, levels())
+        return OptimizerResult(x=out.x, fun=-out.value, iterations=out.iterations,
+                               evaluations=out.evaluations, converged=out.converged,
+                               message=out.message, stages=out.stages)
+
+    def _result(self, problem: FrameProblem, sim: Any, res: OptimizerResult, before: Any,
+                initial_objective: float, initial_scores: list[float], *, frame: int,
+                seconds: float) -> FrameResult:
+        opt = self.options
+        names = list(self.bones)
+        bones = list(self.bones.values())
+        problem.current = sim
+        problem.penalised = problem.use_pen
+        tfs = problem.poses_of(res.x)
+        if opt.similarity == "drr":
+            sim.set_context(tfs)
+        objective = problem.objective(res.x)
         poses = {n: tfs[i] for i, n in enumerate(names)}
         cam_scores = {n: sim.camera_scores(i, tfs[i]) for i, n in enumerate(names)}
         scores = {n: float(sum(cam_scores[n].values())) for n in names}
@@ -440,14 +460,14 @@ class FrameRegistrar:
             for i, n in enumerate(names)
         }
         penetration = {}
-        for a, b in pairs:
+        for a, b in problem.pairs:
             penetration[f"{names[a]}|{names[b]}"] = penetration_depth(
                 bones[a], tfs[a], bones[b], tfs[b]
             )
         return FrameResult(
-            frame=int(frame), poses=poses, scores=scores, objective=-res.fun,
+            frame=int(frame), poses=poses, scores=scores, objective=objective,
             penetration=penetration, iterations=res.iterations,
-            evaluations=res.evaluations + 1, seconds=time.perf_counter() - start,
+            evaluations=res.evaluations + 1, seconds=seconds,
             converged=res.converged, message=res.message,
             initial_objective=initial_objective, camera_scores=cam_scores, stages=res.stages,
             problems=problems, unmeasurable=unmeasurable,

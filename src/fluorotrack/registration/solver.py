@@ -1,0 +1,165 @@
+"""Joint quasi-Newton solve of one frame on analytic gradients, coarse to fine.
+
+Parameters
+----------
+As in the finite-difference path (:mod:`.solve`): six per bone, relative to the initial
+pose ``tf0_i``, ``tf_i(x) = compose(params_to_transform([t, r / rho_i], c0_i), tf0_i)``
+with ``c0_i`` the bone's centroid at ``tf0_i`` and ``rho_i`` its radius of gyration, so
+that rotations are in mm of arc and every coordinate moves the bone's surface by about
+1 mm per unit.
+
+Chain rule
+----------
+The terms (:mod:`.objective`) give the gradient ``(g_t, g_w)`` with respect to a left
+perturbation ``compose(params_to_transform([dt, dw], c_i), tf_i)`` about the *current*
+centroid ``c_i = c0_i + t``. Changing ``x`` by ``(dt, dr)`` moves a point ``X`` of the bone
+by ``dt`` and turns it about ``c_i`` by ``dw = J_l(w) dr / rho_i``, ``J_l`` the left
+Jacobian of SO(3) at ``w = r / rho_i`` (``R(w + dv) = R(J_l(w) dv) R(w)`` to first order),
+so ``df/dt = g_t`` and ``df/dr = J_l(w)^T g_w / rho_i``.
+
+Solver and stopping rules
+-------------------------
+Per level of a coarse-to-fine list (the ``drr`` levels of :mod:`.drr_levels`: binned
+frames and coarser point grids first), :func:`scipy.optimize.minimize` with L-BFGS-B
+minimises ``-objective`` over all bones' parameters at once (joint: the neighbours' DRRs
+and the penalty's pairs see every bone where it is), starting from the previous level's
+result. A level stops when (a) the relative decrease of one iteration falls below
+``ftol`` (``(f_k - f_k+1) / max(|f_k|, |f_k+1|, 1) <= ftol``), (b) the largest gradient
+component falls below ``gtol``, (c) ``max_iterations`` iterations are done, or (d) the line
+search finds no decrease (a kink of the objective: the bilinear splat's gradient jumps
+where a point crosses a pixel line). The result is ``converged`` when the finest level
+stopped by (a), (b) or (d): (d) is, as in :func:`~.optimizer.fd_bfgs`, the resolution of
+the objective, not a failure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from fluorotrack.geometry.transforms import compose, params_to_transform
+from fluorotrack.registration.objective import Term
+
+
+def left_jacobian(w: np.ndarray) -> np.ndarray:
+    """Left Jacobian of SO(3) at the rotation vector ``w`` (3, 3).
+
+    ``R(w + dv) = R(J dv) R(w)`` to first order in ``dv``.
+    """
+    w = np.asarray(w, dtype=np.float64)
+    theta = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if theta < 1e-6:
+        return np.eye(3) + 0.5 * K + K @ K / 6.0
+    return (np.eye(3) + (1.0 - np.cos(theta)) / theta**2 * K
+            + (theta - np.sin(theta)) / theta**3 * K @ K)
+
+
+@dataclass
+class PoseParameters:
+    """The solver's parametrisation of the bones' poses (module docstring).
+
+    Attributes
+    ----------
+    initial : list of (4, 4) arrays
+        ``tf0_i``.
+    centres : (n, 3) array
+        ``c0_i``, world mm.
+    radius : (n,) array
+        ``rho_i``, mm.
+    """
+
+    initial: list[np.ndarray]
+    centres: np.ndarray
+    radius: np.ndarray
+
+    def poses(self, x: np.ndarray) -> list[np.ndarray]:
+        """Return the poses at ``x`` ((6 n,) array)."""
+        out = []
+        for i, blk in enumerate(np.asarray(x, dtype=np.float64).reshape(-1, 6)):
+            prm = np.concatenate([blk[:3], blk[3:] / self.radius[i]])
+            out.append(compose(params_to_transform(prm, self.centres[i]), self.initial[i]))
+        return out
+
+    def chain(self, x: np.ndarray, grad: np.ndarray) -> np.ndarray:
+        """Return ``df/dx`` (6 n,) from the terms' ``(n, 6)`` gradient at ``poses(x)``."""
+        blocks = np.asarray(x, dtype=np.float64).reshape(-1, 6)
+        out = np.empty_like(blocks)
+        for i, blk in enumerate(blocks):
+            J = left_jacobian(blk[3:] / self.radius[i])
+            out[i, :3] = grad[i, :3]
+            out[i, 3:] = J.T @ grad[i, 3:] / self.radius[i]
+        return out.ravel()
+
+
+@dataclass
+class SolveResult:
+    """Outcome of :func:`solve_levels` (the fields :class:`~.result.FrameResult` records)."""
+
+    x: np.ndarray
+    value: float
+    iterations: int
+    evaluations: int
+    converged: bool
+    message: str
+    stages: list[dict] = field(default_factory=list)
+
+
+@dataclass
+class Level:
+    """One level of the coarse-to-fine solve: its objective and its stopping rules."""
+
+    name: str
+    objective: Term
+    max_iterations: int = 60
+    ftol: float = 1e-7
+    gtol: float = 1e-5
+
+
+def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
+                 x0: np.ndarray | None = None) -> SolveResult:
+    """Maximise each level's objective in turn by L-BFGS-B (module docstring).
+
+    Parameters
+    ----------
+    params : PoseParameters
+        The parametrisation.
+    levels : iterable of Level
+        Coarse to fine; each starts where the previous one ended (a generator may build
+        a level's objective only when it is reached).
+    x0 : (6 n,) array, optional
+        Start (default: the initial poses, zeros).
+
+    Returns
+    -------
+    SolveResult
+    """
+    n = len(params.initial)
+    x = np.zeros(6 * n) if x0 is None else np.asarray(x0, dtype=np.float64).copy()
+    stages: list[dict] = []
+    its = evals = 0
+    converged, message, value = False, "no levels", float("nan")
+    for level in levels:
+        count = [0]
+
+        def fun(z: np.ndarray, level: Level = level, count: list = count
+                ) -> tuple[float, np.ndarray]:
+            count[0] += 1
+            v, g = level.objective.value_and_grad(params.poses(z))
+            return -float(v), -params.chain(z, np.asarray(g))
+
+        res = minimize(fun, x, jac=True, method="L-BFGS-B",
+                       options={"maxiter": level.max_iterations, "ftol": level.ftol,
+                                "gtol": level.gtol, "maxcor": 10})
+        x, value = np.asarray(res.x, dtype=np.float64), -float(res.fun)
+        its += int(res.nit)
+        evals += count[0]
+        message = f"{level.name}: {res.message}"
+        converged = bool(res.success) or "ABNORMAL" in str(res.message).upper()
+        stages.append({"level": level.name, "iterations": int(res.nit),
+                       "evaluations": count[0], "fun": -value, "message": str(res.message)})
+    return SolveResult(x=x, value=value, iterations=its, evaluations=evals,
+                       converged=converged, message=message, stages=stages)
