@@ -17,8 +17,8 @@ Figures, all measured in the same run on the same frames:
   resolution): the binning-2 frames upsampled by 2 with the cameras rescaled to match, in a
   fresh process (its peak resident set, ``ru_maxrss``).
 
-``--smoke``: spine4-static-real at binning 8, one frame, no memory run (figures mean
-nothing). ``--threads`` sets numba's threads (default: numba's, i.e. the cores).
+``--smoke``: single-L1 at binning 8 (a plain preset: quick to simulate), one frame, no memory
+run (figures mean nothing). ``--threads`` sets numba's threads (default: numba's, i.e. the cores).
 
 Run: ``python benchmarks/bench_fast.py [--frames N] [--smoke]`` or ``python -m benchmarks fast``.
 """
@@ -49,7 +49,7 @@ def _configs() -> dict[str, dict]:
     }
 
 
-def _trial(binning: int, frames: int, given: str | None) -> Path:
+def _trial(preset: str, binning: int, frames: int, given: str | None, *, folder: str) -> Path:
     from fluorotrack.data import cache_dir
     from fluorotrack.pipeline.simulate import simulate_trial
     from fluorotrack.simulate.geometry import BiplaneGeometry
@@ -57,14 +57,13 @@ def _trial(binning: int, frames: int, given: str | None) -> Path:
 
     if given:
         return Path(given)
-    folder = cache_dir() / "bench-fast" / f"spine4-static-real-b{binning}-f{frames}"
-    if not (folder / "simulation.json").is_file():
-        print(f"simulating spine4-static-real (binning {binning}) into {folder}",
-              file=sys.stderr, flush=True)
-        simulate_trial(folder, SimulationOptions(
-            preset="spine4-static-real", frames=frames, calibration=False,
-            geometry=BiplaneGeometry(binning=binning)))
-    return folder
+    path = cache_dir() / folder / f"{preset}-b{binning}-f{frames}"
+    if not (path / "simulation.json").is_file():
+        print(f"simulating {preset} (binning {binning}) into {path}", file=sys.stderr,
+              flush=True)
+        simulate_trial(path, SimulationOptions(preset=preset, frames=frames, calibration=False,
+                                               geometry=BiplaneGeometry(binning=binning)))
+    return path
 
 
 def _errors(truth: dict, result: dict, anat: dict) -> dict:
@@ -186,9 +185,15 @@ def main(argv: list[str] | None = None) -> dict:
         import numba
 
         numba.set_num_threads(args.threads)
-    binning, frames = (8, 1) if args.smoke else (2, args.frames)
-    trial = _trial(binning, frames, args.trial)
+    if args.smoke:  # a plain preset: the -real preset's set-up takes minutes
+        frames = 1
+        trial = _trial("single-L1", 8, 1, args.trial, folder="bench-fast")
+    else:
+        frames = args.frames
+        trial = _trial("spine4-static-real", 2, frames, args.trial, folder="bench-fast")
     configs = _configs()
+    if args.smoke:
+        configs.pop("pathlength-fd")
     if args.configs:
         configs = {k: configs[k] for k in args.configs.split(",")}
     runs = {}

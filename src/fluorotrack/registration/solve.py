@@ -59,7 +59,6 @@ from fluorotrack.registration.contours import offset_bone
 from fluorotrack.registration.drr_gradient import DrrTerm
 from fluorotrack.registration.drr_levels import DrrLevels, full_scale
 from fluorotrack.registration.drr_similarity import DrrSimilarity, SumSimilarity
-from fluorotrack.registration.fd_term import PenaltyTerm
 from fluorotrack.registration.frame_problem import FrameProblem
 from fluorotrack.registration.objective import FrameObjective
 from fluorotrack.registration.optimizer import OptimizerResult, fd_bfgs
@@ -69,6 +68,7 @@ from fluorotrack.registration.options import (  # noqa: F401  (re-exported)
     RegistrationOptions,
 )
 from fluorotrack.registration.penalty import PenetrationPenalty
+from fluorotrack.registration.penalty_gradient import PenaltyTerm
 from fluorotrack.registration.result import FrameResult, PreparedFrame
 from fluorotrack.registration.sanity import check_geometry, refuse_unmeasurable, result_problems
 from fluorotrack.registration.similarity import EdgeSimilarity, PathLengthSimilarity
@@ -240,20 +240,22 @@ class FrameRegistrar:
 
     def similarity(
         self, prepared: PreparedFrame, initial: list[np.ndarray], *, blur_px: float = 0.0,
-        coarse: bool = False,
+        coarse: bool = False, context: bool = True,
     ) -> EdgeSimilarity | PathLengthSimilarity | DrrSimilarity | SumSimilarity:
         """Return the similarity term for this frame, its ROIs fixed by the initial poses.
 
         ``blur_px > 0`` blurs ``F`` by that Gaussian sigma (the pyramid's stages; in the
         ``"pathlength"`` mode it widens the blur of the path-length image); ``coarse``
-        picks the ``"drr"`` mode's coarse level.
+        picks the ``"drr"`` mode's coarse level; ``context=False`` builds the ``"drr"``
+        similarity without rendering (for :class:`~.drr_gradient.DrrTerm`).
         """
         opt = self.options
         if opt.similarity == "drr":
             if prepared.frames is None or prepared.full_scale is None:
                 raise InputError("prepared frame: no frames for the drr similarity")
             drr = self.drr.similarity(prepared.frames, prepared.full_scale, initial,
-                                      coarse=coarse, fields=prepared.fields)
+                                      coarse=coarse, fields=prepared.fields,
+                                      context=context)
             if opt.drr_edge_weight <= 0:
                 return drr
             edges = EdgeSimilarity(
@@ -357,16 +359,28 @@ class FrameRegistrar:
         start = time.perf_counter()
         tf0, before = self._initial_poses(initial, frame)
         problem = FrameProblem(self, tf0)
+        if self.options.use_analytic(self._analytic_terms()):
+            return self._register_analytic(prepared, problem, before, frame=frame, start=start)
         sim = self.similarity(prepared, tf0)
         problem.set_similarity(sim)
         initial_objective = problem.objective(problem.x0)
-        initial_scores = [sim.score(i, tf0[i]) for i in range(len(tf0))]
-        if self.options.use_analytic([v is not None for v in self.drr.volumes]):
-            run = self._solve_analytic(prepared, problem, sim)
-        else:
-            run = self._solve_fd(prepared, problem, sim)
-        return self._result(problem, sim, run, before, initial_objective, initial_scores,
-                            frame=frame, seconds=time.perf_counter() - start)
+        initial_scores = [sim.camera_scores(i, tf0[i]) for i in range(len(tf0))]
+        res = self._solve_fd(prepared, problem, sim)
+        problem.current = sim
+        problem.penalised = problem.use_pen
+        tfs = problem.poses_of(res.x)
+        if self.options.similarity == "drr":
+            sim.set_context(tfs)
+        scores = [sim.camera_scores(i, tfs[i]) for i in range(len(tfs))]
+        return self._result(problem, tfs, res, before, (initial_objective, initial_scores),
+                            (problem.objective(res.x), scores), frame=frame,
+                            seconds=time.perf_counter() - start,
+                            intensity=getattr(sim, "chosen_names", {}),
+                            shifts=_preferred_shifts(sim, tfs, list(self.bones), self.options))
+
+    def _analytic_terms(self) -> list[bool]:
+        """Per bone, whether its image term has an analytic gradient in these options."""
+        return [v is not None for v in self.drr.volumes]
 
     def _solve_fd(self, prepared: PreparedFrame, problem: FrameProblem, sim: Any
                   ) -> OptimizerResult:
@@ -404,60 +418,73 @@ class FrameRegistrar:
         res.x, res.iterations, res.evaluations, res.stages = x, its, evals, stages
         return res
 
-    def _solve_analytic(self, prepared: PreparedFrame, problem: FrameProblem, sim: Any
-                        ) -> OptimizerResult:
+    def _register_analytic(self, prepared: PreparedFrame, problem: FrameProblem, before: Any,
+                           *, frame: int, start: float) -> FrameResult:
         """Joint L-BFGS-B on analytic gradients, coarse level then fine (:mod:`.solver`)."""
         opt = self.options
         bones = list(self.bones.values())
         centroids = [b.centroid for b in bones]
-        penalty = PenaltyTerm(self.penalty, bones, problem.pairs, opt.mu) \
+        tf0 = problem.tf0
+        fine = self.similarity(prepared, tf0, context=False)
+        problem.set_similarity(fine)
+        fine_term = DrrTerm(fine, centroids, initial=tf0)
+        penalty = PenaltyTerm(self.penalty, bones, problem.pairs, 2.0 * opt.mu) \
             if problem.use_pen and problem.pairs else None
 
-        def level(name: str, drr: DrrSimilarity, penalised: bool, iterations: int) -> Level:
-            terms: list[tuple[float, Any]] = [(1.0, DrrTerm(drr, centroids))]
+        def objective(term: DrrTerm, penalised: bool) -> FrameObjective:
+            parts: list[tuple[float, Any]] = [(1.0, term)]
             if penalised and penalty is not None:
-                terms.append((1.0, penalty))
-            return Level(name, FrameObjective(terms, len(bones)), max_iterations=iterations,
-                         ftol=opt.analytic_ftol, gtol=opt.analytic_gtol)
+                parts.append((1.0, penalty))
+            return FrameObjective(parts, len(bones))
 
         def levels() -> Iterator[Level]:
             if opt.drr_coarse_pixel_mm > 0:
-                coarse = self.similarity(prepared, problem.tf0, coarse=True)
-                yield level("coarse", coarse, opt.penalty_stages == "all",
-                            opt.analytic_coarse_iterations)
-            yield level("fine", sim, True, opt.max_iterations)
+                coarse = self.similarity(prepared, tf0, coarse=True, context=False)
+                yield Level("coarse", objective(DrrTerm(coarse, centroids, initial=tf0),
+                                                opt.penalty_stages == "all"),
+                            max_iterations=opt.analytic_coarse_iterations,
+                            ftol=opt.analytic_ftol, gtol=opt.analytic_gtol)
+            yield Level("fine", objective(fine_term, True), max_iterations=opt.max_iterations,
+                        ftol=opt.analytic_ftol, gtol=opt.analytic_gtol)
 
-        params = PoseParameters(problem.tf0, np.array(problem.centres), problem.radius)
+        full = objective(fine_term, True)
+        initial = (full.value(tf0), fine_term.camera_scores(tf0))
+        params = PoseParameters(tf0, np.array(problem.centres), problem.radius)
         out = solve_levels(params, levels())
-        return OptimizerResult(x=out.x, fun=-out.value, iterations=out.iterations,
-                               evaluations=out.evaluations, converged=out.converged,
-                               message=out.message, stages=out.stages)
+        res = OptimizerResult(x=out.x, fun=-out.value, iterations=out.iterations,
+                              evaluations=out.evaluations, converged=out.converged,
+                              message=out.message, stages=out.stages)
+        tfs = params.poses(out.x)
+        shifts = {}
+        if opt.agree_mm > 0:
+            fine.set_context(tfs)
+            shifts = _preferred_shifts(fine, tfs, list(self.bones), opt)
+        return self._result(problem, tfs, res, before, initial,
+                            (full.value(tfs), fine_term.camera_scores(tfs)), frame=frame,
+                            seconds=time.perf_counter() - start,
+                            intensity=fine.chosen_names, shifts=shifts)
 
-    def _result(self, problem: FrameProblem, sim: Any, res: OptimizerResult, before: Any,
-                initial_objective: float, initial_scores: list[float], *, frame: int,
-                seconds: float) -> FrameResult:
+    def _result(self, problem: FrameProblem, tfs: list[np.ndarray], res: OptimizerResult,
+                before: Any, initial: tuple[float, list[dict[str, float]]],
+                final: tuple[float, list[dict[str, float]]], *, frame: int, seconds: float,
+                intensity: dict[str, str], shifts: dict[str, dict[str, tuple[float, float]]]
+                ) -> FrameResult:
+        """Return the :class:`FrameResult` of ``tfs``; ``initial``, ``final``: (I, scores)."""
         opt = self.options
         names = list(self.bones)
         bones = list(self.bones.values())
-        problem.current = sim
-        problem.penalised = problem.use_pen
-        tfs = problem.poses_of(res.x)
-        if opt.similarity == "drr":
-            sim.set_context(tfs)
-        objective = problem.objective(res.x)
         poses = {n: tfs[i] for i, n in enumerate(names)}
-        cam_scores = {n: sim.camera_scores(i, tfs[i]) for i, n in enumerate(names)}
+        cam_scores = {n: final[1][i] for i, n in enumerate(names)}
         scores = {n: float(sum(cam_scores[n].values())) for n in names}
-        start_scores = {n: float(initial_scores[i]) for i, n in enumerate(names)}
+        start_scores = {n: float(sum(initial[1][i].values())) for i, n in enumerate(names)}
         problems, unmeasurable = result_problems(before, self.cameras, self.bones, poses,
                                                  frame=int(frame))
-        shifts = _preferred_shifts(sim, tfs, names, opt)
         status = {
-            n: bone_status(initial_scores[i], scores[n], cam_scores[n], converged=res.converged,
+            n: bone_status(start_scores[n], scores[n], cam_scores[n], converged=res.converged,
                            lost_score=opt.lost_camera_score,
                            drop_tolerance=opt.score_drop_tolerance, shifts=shifts.get(n),
                            agree_mm=opt.agree_mm, agree_gain=opt.agree_gain)
-            for i, n in enumerate(names)
+            for n in names
         }
         penetration = {}
         for a, b in problem.pairs:
@@ -465,14 +492,13 @@ class FrameRegistrar:
                 bones[a], tfs[a], bones[b], tfs[b]
             )
         return FrameResult(
-            frame=int(frame), poses=poses, scores=scores, objective=objective,
+            frame=int(frame), poses=poses, scores=scores, objective=final[0],
             penetration=penetration, iterations=res.iterations,
             evaluations=res.evaluations + 1, seconds=seconds,
             converged=res.converged, message=res.message,
-            initial_objective=initial_objective, camera_scores=cam_scores, stages=res.stages,
+            initial_objective=initial[0], camera_scores=cam_scores, stages=res.stages,
             problems=problems, unmeasurable=unmeasurable,
-            initial_scores=start_scores, bone_status=status,
-            intensity=getattr(sim, "chosen_names", {}),
+            initial_scores=start_scores, bone_status=status, intensity=intensity,
             preferred_shift={n: {c: list(v) for c, v in d.items()} for n, d in shifts.items()},
         )
 
