@@ -6,14 +6,14 @@ Figures, all measured in the same run on the same frames:
   from the simulator's seeded ``initial/poses.csv`` (truth perturbed by 2 mm / 2 deg) with
   the default settings of a trial whose bones have volumes
   (:data:`~fluorotrack.registration.options.RECOMMENDED_WITH_VOLUMES`, ``drr``) solved by
-  ``analytic`` (joint L-BFGS-B on analytic gradients, the default) and by ``fd`` (BFGS on
-  finite differences, the path before issue 13), and the default of trials without volumes
+  ``analytic`` (BFGS on analytic gradients) and by ``fd`` (BFGS on finite differences, the
+  default), and the default of trials without volumes
   (:data:`~fluorotrack.registration.options.RECOMMENDED_SETTINGS`, ``pathlength``, fd).
   Per setting: median seconds per frame (wall, and process CPU), objective evaluations,
   mean absolute error per axis (dx, dy, dz mm in the bone's true anatomical axes; theta,
   phi, psi deg), and the ratios of the medians (fd / analytic, pathlength / analytic) and
   the per-axis differences analytic - fd.
-- peak memory of one ``analytic`` registration of 4 bones at 2688 x 2208 (the paper's
+- peak memory of one ``drr-analytic`` registration of 4 bones at 2688 x 2208 (the paper's
   resolution): the binning-2 frames upsampled by 2 with the cameras rescaled to match, in a
   fresh process (its peak resident set, ``ru_maxrss``).
 
@@ -132,7 +132,7 @@ def upsampled_memory(trial_path: Path, frame: int) -> float:
 
 
 def register_upsampled(trial_path: str, frame: int) -> None:
-    """Register one frame of a binning-2 trial upsampled by 2 (4 bones, default drr)."""
+    """Register one frame of a binning-2 trial upsampled by 2 (4 bones, drr, analytic)."""
     import cv2
 
     from fluorotrack.geometry.camera import Camera
@@ -152,7 +152,8 @@ def register_upsampled(trial_path: str, frame: int) -> None:
     initial = poses_by_bone(read_poses_csv(Path(trial_path) / "initial" / "poses.csv"))
     volumes = {n: read_bone_volume(s.volume) for n, s in trial.bones.items()}
     registrar = FrameRegistrar(cameras, trial.load_bones(), settings=trial.camera_settings,
-                               options=RegistrationOptions(**RECOMMENDED_WITH_VOLUMES),
+                               options=RegistrationOptions(**RECOMMENDED_WITH_VOLUMES,
+                                                           optimizer="analytic"),
                                volumes=volumes)
     res = registrar.register(registrar.prepare(images),
                              {b: initial[b][frame] for b in registrar.bones}, frame=frame)

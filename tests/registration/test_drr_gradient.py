@@ -41,7 +41,7 @@ def scene(phantoms):  # noqa: ANN001, ANN201
     start = [phantoms.perturb(np.eye(4), b.centroid, rng) for b in bones.values()]
     sim = registrar.drr.similarity(prepared.frames, prepared.full_scale, start, coarse=False)
     centroids = [b.centroid for b in bones.values()]
-    return DrrTerm(sim, centroids), sim, centroids, start
+    return DrrTerm(sim, centroids, start), sim, centroids, start
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -63,12 +63,18 @@ def test_drr_gradient_matches_central_differences(phantoms, scene, seed: int) ->
             assert err <= 1e-3 * max(abs(numeric[i, k]), 1e-2 * scale), (i, k, grad, numeric)
 
 
-def test_drr_value_is_the_similarity_of_the_bones_in_view(scene) -> None:
-    """One bone per ROI, neighbours at the same poses: close to DrrSimilarity's score."""
-    term, sim, _, start = scene
+def test_drr_value_is_the_similarity_of_the_bones_in_view(phantoms, scene) -> None:
+    """Neighbours held at the same context poses: DrrSimilarity's score, up to borders."""
+    term, sim, centroids, start = scene
+    rng = np.random.default_rng(7)
+    moved = [phantoms.perturb(start[i], centroids[i], rng, mm=0.5, deg=0.5)
+             for i in range(term.n_bones)]
     sim.set_context(start)
-    expected = sum(sim.score(i, start[i]) for i in range(term.n_bones))
-    assert term.value(start) == pytest.approx(expected, abs=0.02 * term.n_bones)
+    expected = [sim.camera_scores(i, moved[i]) for i in range(term.n_bones)]
+    got = term.camera_scores(moved)
+    for i in range(term.n_bones):
+        for c, value in expected[i].items():
+            assert got[i][c] == pytest.approx(value, abs=0.01), (i, c)
 
 
 def test_drr_gradient_points_uphill(phantoms, scene) -> None:

@@ -69,15 +69,19 @@ def test_chain_rule_matches_differences_of_the_parameters(seed: int) -> None:
 
 def test_solve_levels_reaches_the_maximum() -> None:
     term, params, truth = _problem(3)
-    out = solve_levels(params, [Level("a", term, ftol=1e-12, gtol=1e-8),
-                                Level("b", term, ftol=1e-14, gtol=1e-9)])
-    assert out.converged and len(out.stages) == 2
+    started = []
+    out = solve_levels(params, [Level("a", term, step=2.0, ftol=1e-10, xtol=1e-6,
+                                      start=started.append),
+                                Level("b", term, step=0.25, ftol=1e-14, xtol=1e-9,
+                                      max_iterations=200)])
+    assert out.converged and len(out.stages) == 2 and len(started) == 1
     for tf, expected in zip(params.poses(out.x), truth, strict=True):
         assert np.abs(tf - expected).max() < 1e-5
 
 
 def test_optimizer_option() -> None:
-    drr = RegistrationOptions(similarity="drr")
+    assert not RegistrationOptions(similarity="drr").use_analytic([True])  # default fd
+    drr = RegistrationOptions(similarity="drr", optimizer="auto")
     assert drr.use_analytic([True, True])
     assert not drr.use_analytic([True, False])
     assert not RegistrationOptions(similarity="drr", optimizer="fd").use_analytic([True])

@@ -36,10 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "volume, else pathlength; penalty in the last stage)",
     )  # fmt: skip
     parser.add_argument(
-        "--optimizer", choices=("analytic", "fd"), default=None,
-        help="analytic: joint L-BFGS-B on analytic gradients, coarse to fine; fd: BFGS on "
-        "finite differences (default: the trial's [registration] optimizer, else analytic "
-        "wherever every term has a gradient: the drr similarity with every bone's volume)",
+        "--optimizer", choices=("analytic", "fd", "auto"), default=None,
+        help="analytic: BFGS on analytic gradients (the drr similarity with every bone's "
+        "volume); fd: BFGS on finite differences; auto: analytic where it applies (default: "
+        "the trial's [registration] optimizer, else fd)",
     )  # fmt: skip
     parser.add_argument(
         "--no-penalty", action="store_true", help="leave out the penetration penalty of Eq. 2"

@@ -31,8 +31,8 @@ class RegisterOptions:
     use_penalty : bool
         False leaves out the penetration penalty of Eq. 2.
     optimizer : str or None
-        ``analytic`` or ``fd``; None: the trial's ``[registration] optimizer``, else
-        ``auto`` (analytic wherever every term of the objective has a gradient).
+        ``analytic``, ``fd`` or ``auto`` (analytic where every term of the objective has a
+        gradient); None: the trial's ``[registration] optimizer``, else ``fd``.
     overwrite : bool
         Replace the results already in the output folder (of register, track or another
         run); without it such a folder is refused (:class:`~fluorotrack.io.run_folder.RunFolder`).

@@ -2,26 +2,26 @@
 
 Model
 -----
-Per camera ``c`` all bones are splatted at their *current* poses into one canvas ``S_c``
-that covers the union of the bones' ROIs plus a margin (the blur's support), so each ROI
-sees its neighbours exactly where they are (no context lag, unlike the finite-difference
-path of :class:`~.drr_similarity.DrrSimilarity`, whose neighbours are held at context poses
-within one BFGS run). With ``G_sigma`` the Gaussian and ``D_k`` the Sobel derivatives
-(both with zero borders on the canvas) the model's parts over bone ``i``'s ROI are
-``q_ick = crop_i(D_k G_sigma S_c)``; the value is ::
+The finite-difference path's objective (:class:`~.drr_similarity.DrrSimilarity`): bone
+``i``'s ROI in camera ``c`` holds its own DRR at its current pose plus its neighbours' at
+*context* poses held fixed (:meth:`DrrTerm.set_context`). Each ROI has its own canvas,
+padded by the blur's support plus 3 px so that a point leaving the canvas cannot reach the
+ROI. With ``G_sigma`` the Gaussian and ``D_k`` the Sobel derivatives (both with zero borders
+on the canvas) the model's parts over the ROI are
+``q_ick = crop(D_k G_sigma (S_i(tf_i) + S_context))``; the value is ::
 
     v = sum_i sum_c (1 / K) sum_k r(a_ick, q_ick),   r(a, q) = <a, q~> / (|a| |q~|)
 
-with ``a`` the frame's centred parts over the ROI (the intensity candidate that
-:class:`~.drr_similarity.DrrSimilarity` chose at the initial poses), ``q~ = q - mean(q)``;
+over the ROI's pixels in use (:mod:`.drr_masks`), ``a`` the frame's part centred over them
+(the intensity candidate chosen at the initial poses), ``q~`` the part centred over them;
 ``K = 2`` for gradient correlation (x and y Sobel), ``K = 1`` and ``D = I`` for NCC.
 
 Gradient
 --------
 Reverse mode, per camera:
 
-1. ``dr/dq = a / (|a| |q~|) - r q~ / |q~|^2`` (the centring drops out because ``a`` has
-   zero mean), accumulated over the ROIs into adjoint canvases ``A_k``;
+1. ``dr/dq = m (a / (|a| |q~|) - r q~ / |q~|^2)`` (``m`` the pixels in use; the centring
+   drops out because ``a`` has zero mean over them), into adjoint canvases ``A_k``;
 2. the adjoint of a linear filter with zero borders is the correlation with the flipped
    kernel: ``D_k^T = -D_k`` (antisymmetric Sobel kernels), ``G^T = G`` (symmetric), so
    ``W = G_sigma sum_k -D_k A_k`` = ``dv/dS``;
@@ -30,7 +30,7 @@ Reverse mode, per camera:
    ``dv/dz = -2 a_n b / z``; through the projection ``[u z, v z, z] = P X`` this is
    ``dv/dX = (dv/du (P_0 - u P_2) + dv/dv (P_1 - v P_2)) / z + dv/dz P_2``;
 4. the pose: ``(sum_n f_n, sum_n (X_n - c_i) x f_n)``
-   (:func:`~.objective.point_pose_gradient`).
+   (:func:`~.objective.point_pose_gradient`); only bone ``i`` moves its ROI's terms.
 
 The bilinear weights are piecewise linear in ``(u, v)``, so the value is continuous and its
 gradient jumps where a point crosses a pixel line; the jumps of one point are tiny against
@@ -143,24 +143,29 @@ def _gather_blocks(points, weights, M, P, R, t, centre, area, x0, y0, W, out):  
 
 
 @numba.njit(cache=True)
-def _roi_correlation(part, r0, c0, a, na, scale, adjoint, grad):  # noqa: ANN001, ANN202
-    """Pearson correlation ``r`` of ``a`` (centred, norm ``na``) with ``part``'s ROI.
+def _roi_correlation(part, r0, c0, a, m, na, scale, adjoint, grad):  # noqa: ANN001, ANN202
+    """Pearson correlation ``r`` of ``a`` with ``part``'s ROI over the pixels ``m == 1``.
 
-    With ``grad``, adds ``scale * dr/dq`` (module docstring, step 1) to ``adjoint``'s ROI.
-    Plain loops: no BLAS call (whose threads oversubscribe a loaded machine).
+    ``a`` is the frame part, centred over those pixels and 0 elsewhere (norm ``na``); with
+    ``grad``, adds ``scale * dr/dq`` (module docstring, step 1) to ``adjoint``'s ROI. Plain
+    loops: no BLAS call (whose threads oversubscribe a loaded machine).
     """
     h, w = a.shape
     total = 0.0
+    count = 0.0
     for y in range(h):
         for x in range(w):
-            total += part[r0 + y, c0 + x]
-    mean = total / (h * w)
+            total += m[y, x] * part[r0 + y, c0 + x]
+            count += m[y, x]
+    if count <= 0.0:
+        return 0.0
+    mean = total / count
     qq = 0.0
     aq = 0.0
     for y in range(h):
         for x in range(w):
             q = part[r0 + y, c0 + x] - mean
-            qq += q * q
+            qq += m[y, x] * q * q
             aq += a[y, x] * q
     if na <= 0.0 or qq <= 0.0:
         return 0.0
@@ -171,7 +176,8 @@ def _roi_correlation(part, r0, c0, a, na, scale, adjoint, grad):  # noqa: ANN001
         cq = scale * r / qq
         for y in range(h):
             for x in range(w):
-                adjoint[r0 + y, c0 + x] += ca * a[y, x] - cq * (part[r0 + y, c0 + x] - mean)
+                adjoint[r0 + y, c0 + x] += m[y, x] * (
+                    ca * a[y, x] - cq * (part[r0 + y, c0 + x] - mean))
     return r
 
 
@@ -190,28 +196,35 @@ def _correlate(image: np.ndarray, kernel: np.ndarray | None) -> np.ndarray:
     return cv2.filter2D(image, cv2.CV_64F, kernel, borderType=cv2.BORDER_CONSTANT)
 
 
-def _centred(part: np.ndarray, roi: Roi) -> tuple[np.ndarray, float]:
-    a = np.asarray(part, dtype=np.float64).reshape(roi.height, roi.width)
-    a = np.ascontiguousarray(a - a.mean())  # centred in float64: dr/dq needs no centring
-    return a, float(np.sqrt((a * a).sum()))
+def _centred(part: np.ndarray, roi: Roi, index: np.ndarray | None
+             ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Return a frame part on the ROI's grid (0 off the pixels in use), the mask, its norm."""
+    values = np.asarray(part, dtype=np.float64).ravel()
+    mask = np.zeros(roi.height * roi.width)
+    if index is None:
+        mask[:] = 1.0
+        index = np.arange(roi.height * roi.width)
+    mask[index] = 1.0
+    a = np.zeros(roi.height * roi.width)
+    a[index] = values - values.mean()  # centred in float64: dr/dq needs no centring term
+    shape = (roi.height, roi.width)
+    return a.reshape(shape), mask.reshape(shape), float(np.sqrt((a * a).sum()))
 
 
-class _Camera:
-    """One camera's canvas, projection and the ROIs of the bones it sees."""
+class _View:
+    """Bone ``bone``'s ROI in one camera: its padded canvas, frame parts and context."""
 
-    def __init__(self, P: np.ndarray, area: float, rois: list[tuple[int, Roi]], pad: int,
-                 frame_parts: dict[int, list[tuple[np.ndarray, float]]]) -> None:
+    def __init__(self, bone: int, roi: Roi, pad: int, P: np.ndarray, area: float) -> None:
+        self.bone = bone
         self.P = P
         self.jacobian = np.ascontiguousarray(P[:, :3])
         self.area = area
-        self.x0 = min(r.x0 for _, r in rois) - pad
-        self.y0 = min(r.y0 for _, r in rois) - pad
-        x1 = max(r.x0 + r.width for _, r in rois) + pad
-        y1 = max(r.y0 + r.height for _, r in rois) + pad
-        self.shape = (y1 - self.y0, x1 - self.x0)
-        self.rois = [(i, (slice(r.y0 - self.y0, r.y0 - self.y0 + r.height),
-                          slice(r.x0 - self.x0, r.x0 - self.x0 + r.width))) for i, r in rois]
-        self.frame_parts = frame_parts
+        self.x0 = roi.x0 - pad
+        self.y0 = roi.y0 - pad
+        self.shape = (roi.height + 2 * pad, roi.width + 2 * pad)
+        self.r0 = self.c0 = pad
+        self.frame_parts: list[tuple[np.ndarray, np.ndarray, float]] = []
+        self.context: list[np.ndarray] = []
 
 
 class DrrTerm:
@@ -220,20 +233,22 @@ class DrrTerm:
     Parameters
     ----------
     similarity : DrrSimilarity
-        Supplies the ROIs, the frame's parts of the chosen intensity candidates, the bones'
+        Supplies the ROIs, the frame's parts of the intensity candidates, the bones'
         attenuation points, the cameras' depth projections, the blur and the measure. Every
         bone must have attenuation points (a CT volume).
     centroids : sequence of (3,) arrays
         Each bone's centroid in its own coordinates (the gradient's rotation centres).
-    initial : sequence of (4, 4) arrays, optional
-        Given: choose each camera's intensity candidate here, the one whose summed
-        correlation over the bones' ROIs at these poses is highest (as
-        :class:`~.drr_similarity.DrrSimilarity` does with its context), and record it in
-        ``similarity.chosen``; otherwise use ``similarity.chosen``.
+    context : sequence of (4, 4) arrays
+        Poses of the neighbours seen in each bone's ROIs (:meth:`set_context`).
+    choose : bool, optional
+        Choose each camera's intensity candidate at the ``context`` poses: the one whose
+        summed correlation over the bones' ROIs is highest (as
+        :class:`~.drr_similarity.DrrSimilarity` does), recorded in ``similarity.chosen``;
+        False: use ``similarity.chosen``.
     """
 
-    def __init__(self, similarity: DrrSimilarity, centroids: Sequence[np.ndarray], *,
-                 initial: Sequence[np.ndarray] | None = None) -> None:
+    def __init__(self, similarity: DrrSimilarity, centroids: Sequence[np.ndarray],
+                 context: Sequence[np.ndarray], *, choose: bool = True) -> None:
         if any(a is None for a in similarity.attenuations):
             raise ValueError("DrrTerm: every bone needs a CT volume (attenuation points)")
         self.n_bones = len(similarity.bones)
@@ -247,28 +262,36 @@ class DrrTerm:
         radius = int(np.ceil(4.0 * self.sigma)) if self.sigma > 0 else 0
         self._kernel = cv2.getGaussianKernel(2 * radius + 1, self.sigma, cv2.CV_64F) \
             if radius else None
-        pad = radius + 3
-        self.cameras: dict[str, _Camera] = {}
+        self.views: dict[str, list[_View]] = {}
         for c in similarity.camera_names:
-            rois = [(i, v[c].roi) for i, v in enumerate(similarity.views) if c in v]
-            if not rois:
-                continue
             P, area = similarity._depth[c]
-            cam = _Camera(np.ascontiguousarray(P, dtype=np.float64), area, rois, pad, {})
-            self.cameras[c] = cam
-            if initial is not None:
-                totals = []
-                for k in range(len(similarity.candidate_names[c])):
-                    cam.frame_parts = self._frame_parts(similarity, c, rois, k)
-                    totals.append(sum(self._camera(cam, initial, False)[0].values()))
-                similarity.chosen[c] = int(np.argmax(totals))
-            cam.frame_parts = self._frame_parts(similarity, c, rois, similarity.chosen[c])
+            P = np.ascontiguousarray(P, dtype=np.float64)
+            self.views[c] = [_View(i, v[c].roi, radius + 3, P, area)
+                             for i, v in enumerate(similarity.views) if c in v]
+        self.set_context(context)
+        for c, views in self.views.items():
+            if choose:
+                similarity.chosen[c] = self._choose(similarity, c, views, context)
+            for view in views:
+                view.frame_parts = self._frame_parts(similarity, c, view, similarity.chosen[c])
 
     @staticmethod
-    def _frame_parts(similarity: DrrSimilarity, c: str, rois: list[tuple[int, Roi]], k: int
-                     ) -> dict[int, list[tuple[np.ndarray, float]]]:
-        return {i: [_centred(a, similarity.views[i][c].roi)
-                    for a, _ in similarity.views[i][c].candidates[k]] for i, _ in rois}
+    def _frame_parts(similarity: DrrSimilarity, c: str, view: _View, k: int
+                     ) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        v = similarity.views[view.bone][c]
+        return [_centred(a, v.roi, getattr(v, "index", None)) for a, _ in v.candidates[k]]
+
+    def _choose(self, similarity: DrrSimilarity, c: str, views: list[_View],
+                poses: Sequence[np.ndarray]) -> int:
+        totals = np.zeros(len(similarity.candidate_names[c]))
+        for view in views:
+            parts = self._parts(view, poses[view.bone])
+            for k in range(totals.size):
+                for (a, m, na), part in zip(self._frame_parts(similarity, c, view, k), parts,
+                                            strict=True):
+                    totals[k] += _roi_correlation(part, view.r0, view.c0, a, m, na, 1.0,
+                                                  part, False) / len(parts)
+        return int(np.argmax(totals))
 
     def _blur(self, image: np.ndarray) -> np.ndarray:
         if self._kernel is None:
@@ -276,44 +299,54 @@ class DrrTerm:
         return cv2.sepFilter2D(image, cv2.CV_64F, self._kernel, self._kernel,
                                borderType=cv2.BORDER_CONSTANT)
 
-    def _render(self, cam: _Camera, poses: Sequence[np.ndarray]) -> np.ndarray:
-        blocks = np.zeros((BLOCKS, *cam.shape))
-        for i, tf in enumerate(poses):
-            M = np.ascontiguousarray(cam.P @ np.asarray(tf, dtype=np.float64))
-            _splat_blocks(self.points[i], self.weights[i], M, cam.area, float(cam.x0),
-                          float(cam.y0), blocks)
+    def _splat(self, view: _View, bones: Sequence[tuple[int, np.ndarray]]) -> np.ndarray:
+        blocks = np.zeros((BLOCKS, *view.shape))
+        for i, tf in bones:
+            M = np.ascontiguousarray(view.P @ np.asarray(tf, dtype=np.float64))
+            _splat_blocks(self.points[i], self.weights[i], M, view.area, float(view.x0),
+                          float(view.y0), blocks)
         canvas = blocks[0].copy()
         for b in range(1, BLOCKS):
             canvas += blocks[b]
         return self._blur(canvas)
 
-    def _camera(self, cam: _Camera, poses: Sequence[np.ndarray], grad: bool
-                ) -> tuple[dict[int, float], list[np.ndarray] | None]:
-        """Per bone seen, its correlation in this camera; with ``grad`` the adjoints."""
-        blurred = self._render(cam, poses)
-        parts = [_correlate(blurred, k) for k in self.filters]
-        adjoints = [np.zeros(cam.shape) for _ in parts] if grad else None
-        scores: dict[int, float] = {}
+    def set_context(self, poses: Sequence[np.ndarray]) -> None:
+        """Render every bone's neighbours at ``poses`` into its ROIs (held fixed after)."""
+        for views in self.views.values():
+            for view in views:
+                others = [(j, tf) for j, tf in enumerate(poses) if j != view.bone]
+                blurred = self._splat(view, others)
+                view.context = [_correlate(blurred, k) for k in self.filters]
+
+    def _parts(self, view: _View, tf: np.ndarray) -> list[np.ndarray]:
+        blurred = self._splat(view, [(view.bone, tf)])
+        return [_correlate(blurred, k) + ctx for k, ctx in zip(self.filters, view.context,
+                                                                strict=True)]
+
+    def _score(self, view: _View, tf: np.ndarray, grad: bool
+               ) -> tuple[float, list[np.ndarray] | None]:
+        """Return the bone's correlation in this view; with ``grad`` the adjoint parts."""
+        parts = self._parts(view, tf)
+        adjoints = [np.zeros(view.shape) for _ in parts] if grad else None
         scale = 1.0 / len(parts)
-        for i, (rows, cols) in cam.rois:
-            scores[i] = 0.0
-            for k, (a, na) in enumerate(cam.frame_parts[i]):
-                adjoint = adjoints[k] if adjoints is not None else parts[k]
-                scores[i] += scale * _roi_correlation(parts[k], rows.start, cols.start, a, na,
-                                                      scale, adjoint, grad)
-        return scores, adjoints
+        score = 0.0
+        for k, (a, m, na) in enumerate(view.frame_parts):
+            adjoint = adjoints[k] if adjoints is not None else parts[k]
+            score += scale * _roi_correlation(parts[k], view.r0, view.c0, a, m, na, scale,
+                                              adjoint, grad)
+        return score, adjoints
 
     def value(self, poses: Sequence[np.ndarray]) -> float:
         """Return the summed correlations of every bone and camera (module docstring)."""
-        return float(sum(sum(self._camera(cam, poses, False)[0].values())
-                         for cam in self.cameras.values()))
+        return float(sum(self._score(view, poses[view.bone], False)[0]
+                         for views in self.views.values() for view in views))
 
     def camera_scores(self, poses: Sequence[np.ndarray]) -> list[dict[str, float]]:
         """Per bone, its correlation in each camera that sees it (each in [-1, 1])."""
         out: list[dict[str, float]] = [{} for _ in range(self.n_bones)]
-        for c, cam in self.cameras.items():
-            for i, score in self._camera(cam, poses, False)[0].items():
-                out[i][c] = score
+        for c, views in self.views.items():
+            for view in views:
+                out[view.bone][c] = self._score(view, poses[view.bone], False)[0]
         return out
 
     def value_and_grad(self, poses: Sequence[np.ndarray]) -> tuple[float, np.ndarray]:
@@ -321,20 +354,21 @@ class DrrTerm:
         grad = np.zeros((self.n_bones, 6))
         total = 0.0
         partial = np.zeros((BLOCKS, 6))
-        for cam in self.cameras.values():
-            scores, adjoints = self._camera(cam, poses, True)
-            total += sum(scores.values())
-            back = np.zeros(cam.shape)
-            for kernel, adj in zip(self.filters, adjoints or [], strict=True):
-                back += adj if kernel is None else _correlate(adj, -kernel)
-            back = self._blur(back)
-            for i, tf in enumerate(poses):
-                tf = np.asarray(tf, dtype=np.float64)
-                M = np.ascontiguousarray(cam.P @ tf)
+        for views in self.views.values():
+            for view in views:
+                i = view.bone
+                tf = np.asarray(poses[i], dtype=np.float64)
+                score, adjoints = self._score(view, tf, True)
+                total += score
+                back = np.zeros(view.shape)
+                for kernel, adj in zip(self.filters, adjoints or [], strict=True):
+                    back += adj if kernel is None else _correlate(adj, -kernel)
+                back = self._blur(back)
+                M = np.ascontiguousarray(view.P @ tf)
                 centre = tf[:3, :3] @ self.centroids[i] + tf[:3, 3]
-                _gather_blocks(self.points[i], self.weights[i], M, cam.jacobian,
+                _gather_blocks(self.points[i], self.weights[i], M, view.jacobian,
                                np.ascontiguousarray(tf[:3, :3]), np.ascontiguousarray(tf[:3, 3]),
-                               centre, cam.area, float(cam.x0), float(cam.y0), back, partial)
+                               centre, view.area, float(view.x0), float(view.y0), back, partial)
                 for b in range(BLOCKS):
                     grad[i] += partial[b]
         return total, grad

@@ -118,8 +118,12 @@ def fd_bfgs(
     xtol: float = 1e-3,
     max_step: float = 5.0,
     max_halvings: int = 8,
+    gradient: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> OptimizerResult:
     """Minimise ``fun`` by BFGS restarted at each finite-difference step size.
+
+    Long because: one BFGS loop, its line search, resets and the stopping rules of the
+    module notes, read in one piece against them.
 
     Parameters
     ----------
@@ -142,6 +146,10 @@ def fd_bfgs(
         Largest displacement of one block in one iteration (units of ``x``).
     max_halvings : int, optional
         Backtracking steps of the line search.
+    gradient : callable, optional
+        ``gradient(x) -> (n,) array``, the exact gradient of ``fun``: used instead of the
+        central differences (``steps`` then only set the first step's length of each run
+        and the ``xtol`` scale); each call counts as one evaluation.
 
     Returns
     -------
@@ -156,8 +164,14 @@ def fd_bfgs(
     stages: list[dict] = []
     converged = False
     message = "no step sizes"
+    def grad_at(x: np.ndarray, h: float) -> np.ndarray:
+        if gradient is None:
+            return fd_gradient(counter, x, h, block_size)
+        counter.count += 1
+        return np.asarray(gradient(x), dtype=np.float64)
+
     for h in steps:
-        g = fd_gradient(counter, x, h, block_size)
+        g = grad_at(x, h)
         hess: np.ndarray | None = None
         fresh = True
         it = 0
@@ -200,7 +214,7 @@ def fd_bfgs(
             s = x_new - x
             decrease = f - f_new
             x, f = x_new, f_new
-            g_new = fd_gradient(counter, x, h, block_size)
+            g_new = grad_at(x, h)
             y = g_new - g
             g = g_new
             sy = float(s @ y)

@@ -24,9 +24,10 @@ SIMILARITY_MODES = ("paper", "gaussian", "gradient", "pathlength", "drr")
 #: :func:`~.drr_similarity.attenuation_candidates`).
 INTENSITY_MODES = ("log", "linear", "auto", "log-dark", "log-bright", "linear-dark",
                    "linear-bright")
-#: Optimisers: ``"analytic"`` (joint L-BFGS-B on analytic gradients, :mod:`.solver`),
-#: ``"fd"`` (BFGS on finite differences, :mod:`.optimizer`), ``"auto"``: analytic where
-#: every term of the objective has a gradient (:func:`analytic_available`), else fd.
+#: Optimisers: ``"analytic"`` (BFGS on analytic gradients, :mod:`.solver`), ``"fd"`` (BFGS
+#: on finite differences, :mod:`.optimizer`; the default: docs/registration.md, "Measured:
+#: analytic against fd"), ``"auto"``: analytic where every term of the objective has a
+#: gradient (:meth:`RegistrationOptions.analytic_problem`), else fd.
 OPTIMIZERS = ("auto", "analytic", "fd")
 
 #: Settings of ``fluorotrack register`` when neither ``--similarity`` nor the trial's
@@ -196,13 +197,7 @@ class RegistrationOptions:
         (mm at the bone, searched up to twice that), scores higher in that view by more than
         ``agree_gain`` is ``disagree`` (:mod:`.bone_status`; ``agree_mm = 0``: not checked).
     optimizer : str
-        ``"auto"`` (default), ``"analytic"`` or ``"fd"`` (:data:`OPTIMIZERS`).
-    analytic_ftol, analytic_gtol : float
-        Stopping rules of each level of the analytic solve: relative decrease of one
-        iteration, largest gradient component (:mod:`.solver`).
-    analytic_coarse_iterations : int
-        Iteration cap of the coarse level of the analytic solve (the fine level uses
-        ``max_iterations``).
+        ``"fd"`` (default), ``"analytic"`` or ``"auto"`` (:data:`OPTIMIZERS`).
     """
 
     mu: float = 1000.0
@@ -249,10 +244,7 @@ class RegistrationOptions:
     score_drop_tolerance: float = 0.02
     agree_mm: float = 1.5
     agree_gain: float = 0.02
-    optimizer: str = "auto"
-    analytic_ftol: float = 1e-6
-    analytic_gtol: float = 1e-4
-    analytic_coarse_iterations: int = 30
+    optimizer: str = "fd"
 
     def __post_init__(self) -> None:
         self.steps = tuple(float(s) for s in self.steps)
@@ -300,14 +292,12 @@ class RegistrationOptions:
             raise InputError("[registration] agree_mm, agree_gain: must be >= 0")
         if self.mu < 0:
             raise InputError(f"[registration] mu: must be >= 0, got {self.mu}")
-        if self.max_iterations < 1 or self.analytic_coarse_iterations < 1:
+        if self.max_iterations < 1:
             raise InputError("[registration] max_iterations: must be >= 1")
         if self.optimizer not in OPTIMIZERS:
             raise InputError(
                 f"[registration] optimizer: {self.optimizer!r} is not one of {OPTIMIZERS}"
             )
-        if not (self.analytic_ftol > 0 and self.analytic_gtol > 0):
-            raise InputError("[registration] analytic_ftol, analytic_gtol: must be > 0")
 
     def analytic_problem(self, has_volume: list[bool]) -> str | None:
         """Return why the analytic optimiser cannot serve these settings, or None.

@@ -420,14 +420,20 @@ class FrameRegistrar:
 
     def _register_analytic(self, prepared: PreparedFrame, problem: FrameProblem, before: Any,
                            *, frame: int, start: float) -> FrameResult:
-        """Joint L-BFGS-B on analytic gradients, coarse level then fine (:mod:`.solver`)."""
+        """BFGS on analytic gradients over the step schedule's levels (:mod:`.solver`).
+
+        The stages are the finite-difference path's: one per step of ``steps`` (plus
+        ``drr_context_rounds - 1`` repeats of the last), the coarse level while the step is
+        >= 1 mm, the neighbours' context updated at the start of each, the penalty as
+        ``penalty_stages`` says; the step only sets the first move's length.
+        """
         opt = self.options
         bones = list(self.bones.values())
         centroids = [b.centroid for b in bones]
         tf0 = problem.tf0
         fine = self.similarity(prepared, tf0, context=False)
         problem.set_similarity(fine)
-        fine_term = DrrTerm(fine, centroids, initial=tf0)
+        terms = {False: DrrTerm(fine, centroids, tf0)}
         penalty = PenaltyTerm(self.penalty, bones, problem.pairs, 2.0 * opt.mu) \
             if problem.use_pen and problem.pairs else None
 
@@ -438,29 +444,32 @@ class FrameRegistrar:
             return FrameObjective(parts, len(bones))
 
         def levels() -> Iterator[Level]:
-            if opt.drr_coarse_pixel_mm > 0:
-                coarse = self.similarity(prepared, tf0, coarse=True, context=False)
-                yield Level("coarse", objective(DrrTerm(coarse, centroids, initial=tf0),
-                                                opt.penalty_stages == "all"),
-                            max_iterations=opt.analytic_coarse_iterations,
-                            ftol=opt.analytic_ftol, gtol=opt.analytic_gtol)
-            yield Level("fine", objective(fine_term, True), max_iterations=opt.max_iterations,
-                        ftol=opt.analytic_ftol, gtol=opt.analytic_gtol)
+            schedule = list(opt.steps) + [opt.steps[-1]] * (opt.drr_context_rounds - 1)
+            for k, h in enumerate(schedule):
+                coarse = h >= 1.0 and opt.drr_coarse_pixel_mm > 0
+                if coarse and True not in terms:
+                    terms[True] = DrrTerm(self.similarity(prepared, tf0, coarse=True,
+                                                          context=False), centroids, tf0)
+                penalised = opt.penalty_stages == "all" or k >= len(opt.steps) - 1
+                yield Level(f"{'coarse' if coarse else 'fine'} {h:g}",
+                            objective(terms[coarse], penalised), step=h,
+                            max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
+                            max_step=opt.max_step, start=terms[coarse].set_context)
 
-        full = objective(fine_term, True)
-        initial = (full.value(tf0), fine_term.camera_scores(tf0))
+        initial = (objective(terms[False], True).value(tf0), terms[False].camera_scores(tf0))
         params = PoseParameters(tf0, np.array(problem.centres), problem.radius)
         out = solve_levels(params, levels())
         res = OptimizerResult(x=out.x, fun=-out.value, iterations=out.iterations,
                               evaluations=out.evaluations, converged=out.converged,
                               message=out.message, stages=out.stages)
         tfs = params.poses(out.x)
+        terms[False].set_context(tfs)
         shifts = {}
         if opt.agree_mm > 0:
             fine.set_context(tfs)
             shifts = _preferred_shifts(fine, tfs, list(self.bones), opt)
-        return self._result(problem, tfs, res, before, initial,
-                            (full.value(tfs), fine_term.camera_scores(tfs)), frame=frame,
+        final = (objective(terms[False], True).value(tfs), terms[False].camera_scores(tfs))
+        return self._result(problem, tfs, res, before, initial, final, frame=frame,
                             seconds=time.perf_counter() - start,
                             intensity=fine.chosen_names, shifts=shifts)
 

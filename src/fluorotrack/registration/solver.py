@@ -20,28 +20,31 @@ so ``df/dt = g_t`` and ``df/dr = J_l(w)^T g_w / rho_i``.
 Solver and stopping rules
 -------------------------
 Per level of a coarse-to-fine list (the ``drr`` levels of :mod:`.drr_levels`: binned
-frames and coarser point grids first), :func:`scipy.optimize.minimize` with L-BFGS-B
-minimises ``-objective`` over all bones' parameters at once (joint: the neighbours' DRRs
-and the penalty's pairs see every bone where it is), starting from the previous level's
-result. A level stops when (a) the relative decrease of one iteration falls below
-``ftol`` (``(f_k - f_k+1) / max(|f_k|, |f_k+1|, 1) <= ftol``), (b) the largest gradient
-component falls below ``gtol``, (c) ``max_iterations`` iterations are done, or (d) the line
-search finds no decrease (a kink of the objective: the bilinear splat's gradient jumps
-where a point crosses a pixel line). The result is ``converged`` when the finest level
-stopped by (a), (b) or (d): (d) is, as in :func:`~.optimizer.fd_bfgs`, the resolution of
-the objective, not a failure.
+frames and coarser point grids first), the BFGS of :func:`~.optimizer.fd_bfgs` with the
+exact gradient in place of central differences minimises ``-objective`` over all bones'
+parameters at once (the penalty's pairs see every bone where it is; the ``drr`` term's
+neighbours are context poses, renewed by the level's ``start`` hook), starting from the
+previous level's result with a fresh inverse Hessian (first step of length ``step``).
+Its backtracking Armijo line search needs values only (no gradient: a third of the cost)
+and, unlike a Wolfe search, copes with the kinks of the objective (the bilinear splat's
+gradient jumps where a point crosses a pixel line; the penalty's where the deepest vertex
+changes): scipy's L-BFGS-B, tried first, stopped on such kinks ("ABNORMAL") with bones
+still interpenetrating. Stopping rules per level, as
+``fd_bfgs``'s: (a) no decrease even along steepest descent, (b) decrease of one iteration
+below ``ftol (1 + |f|)`` or largest bone move below ``xtol``: converged; (c)
+``max_iterations``: not converged. The result is ``converged`` when the last level is.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
 
 from fluorotrack.geometry.transforms import compose, params_to_transform
 from fluorotrack.registration.objective import Term
+from fluorotrack.registration.optimizer import fd_bfgs
 
 
 def left_jacobian(w: np.ndarray) -> np.ndarray:
@@ -114,14 +117,17 @@ class Level:
 
     name: str
     objective: Term
-    max_iterations: int = 60
+    step: float = 1.0
+    max_iterations: int = 40
     ftol: float = 1e-7
-    gtol: float = 1e-5
+    xtol: float = 1e-3
+    max_step: float = 5.0
+    start: Callable[[list[np.ndarray]], None] | None = None  # called with the start poses
 
 
 def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
                  x0: np.ndarray | None = None) -> SolveResult:
-    """Maximise each level's objective in turn by L-BFGS-B (module docstring).
+    """Maximise each level's objective in turn by BFGS on its gradient (module docstring).
 
     Parameters
     ----------
@@ -143,23 +149,25 @@ def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
     its = evals = 0
     converged, message, value = False, "no levels", float("nan")
     for level in levels:
-        count = [0]
+        if level.start is not None:
+            level.start(params.poses(x))
+        objective = level.objective
 
-        def fun(z: np.ndarray, level: Level = level, count: list = count
-                ) -> tuple[float, np.ndarray]:
-            count[0] += 1
-            v, g = level.objective.value_and_grad(params.poses(z))
-            return -float(v), -params.chain(z, np.asarray(g))
+        def fun(z: np.ndarray, objective: Term = objective) -> float:
+            return -float(objective.value(params.poses(z)))
 
-        res = minimize(fun, x, jac=True, method="L-BFGS-B",
-                       options={"maxiter": level.max_iterations, "ftol": level.ftol,
-                                "gtol": level.gtol, "maxcor": 10})
-        x, value = np.asarray(res.x, dtype=np.float64), -float(res.fun)
-        its += int(res.nit)
-        evals += count[0]
-        message = f"{level.name}: {res.message}"
-        converged = bool(res.success) or "ABNORMAL" in str(res.message).upper()
-        stages.append({"level": level.name, "iterations": int(res.nit),
-                       "evaluations": count[0], "fun": -value, "message": str(res.message)})
+        def grad(z: np.ndarray, objective: Term = objective) -> np.ndarray:
+            _, g = objective.value_and_grad(params.poses(z))
+            return -params.chain(z, np.asarray(g))
+
+        res = fd_bfgs(fun, x, steps=(level.step,), gradient=grad, block_size=6,
+                      max_iterations=level.max_iterations, ftol=level.ftol, xtol=level.xtol,
+                      max_step=level.max_step)
+        x, value = res.x, -float(res.fun)
+        its += res.iterations
+        evals += res.evaluations
+        converged, message = res.converged, f"{level.name}: {res.message}"
+        stages.append({"level": level.name, "iterations": res.iterations,
+                       "evaluations": res.evaluations, "fun": res.fun, "message": res.message})
     return SolveResult(x=x, value=value, iterations=its, evaluations=evals,
                        converged=converged, message=message, stages=stages)
