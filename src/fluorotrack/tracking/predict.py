@@ -190,6 +190,66 @@ class TemplatePrediction:
     correlation: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
 
+def _landmark_peaks(
+    cameras: Mapping[str, Camera], names: list[str], p_last: np.ndarray, p_guess: np.ndarray,
+    images_last: Mapping[str, np.ndarray], images_next: Mapping[str, np.ndarray],
+    options: TemplateOptions, search_scale: float,
+) -> list[list[list]]:
+    """Return the candidate peaks of each landmark (world ``p_last``) in each view."""
+    n = len(p_last)
+    peaks: list[list[list]] = [[[] for _ in names] for _ in range(n)]
+    for c, name in enumerate(names):
+        cam = cameras[name]
+        size = options.template_size(cam)
+        radius = max(1, int(round(options.search_radius(cam) * search_scale)))
+        uv_last = cam.project(p_last)
+        uv_guess = cam.project(p_guess)
+        min_std = options.min_contrast * float(np.std(images_last[name]))
+        for i in range(n):
+            tpl = extract_template(images_last[name], uv_last[i], size, min_std=min_std)
+            if tpl is None:
+                continue
+            peaks[i][c] = match_template_peaks(
+                images_next[name], tpl, uv_guess[i], radius, n_peaks=options.n_peaks,
+                min_score=options.min_correlation,
+            )
+    return peaks
+
+
+def _consistent_matches(
+    cameras: Mapping[str, Camera], names: list[str], peaks: list[list[list]],
+    options: TemplateOptions,
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Per landmark, the peaks (one per view) that triangulate consistently, best first.
+
+    The combination with RMS reprojection error <= ``max_reprojection_px`` and the highest
+    summed correlation; returns its pixels per view (views, N, 2), its points (N, 3) and
+    correlations per camera (NaN where a landmark has none).
+    """
+    n = len(peaks)
+    projections = [cameras[name].P for name in names]
+    uv_new = np.full((len(names), n, 2), np.nan)
+    points = np.full((n, 3), np.nan)
+    corr = {name: np.full(n, np.nan) for name in names}
+    for i in range(n):
+        if any(not view for view in peaks[i]):
+            continue
+        combos = list(itertools.product(*peaks[i]))
+        uv = np.stack([[m.uv for m in combo] for combo in combos], axis=1)  # (views, K, 2)
+        xyz = triangulate(projections, uv, refine=True)
+        rms = reprojection_rms(projections, xyz, uv)
+        total = np.array([sum(m.score for m in combo) for combo in combos])
+        total[~(np.isfinite(rms) & (rms <= options.max_reprojection_px))] = -np.inf
+        best = int(np.argmax(total))
+        if not np.isfinite(total[best]):
+            continue
+        uv_new[:, i] = uv[:, best]
+        points[i] = xyz[best]
+        for c, name in enumerate(names):
+            corr[name][i] = combos[best][c].score
+    return uv_new, points, corr
+
+
 def predict_by_templates(
     cameras: Mapping[str, Camera],
     landmarks_model: np.ndarray,
@@ -237,45 +297,9 @@ def predict_by_templates(
         raise InputError("template prediction: needs at least two cameras")
     p_last = apply_transform(tf_last, landmarks)
     p_guess = apply_transform(tf_guess, landmarks)
-    projections = [cameras[name].P for name in names]
-    # Candidate peaks per landmark and view.
-    peaks: list[list[list]] = [[[] for _ in names] for _ in range(n)]
-    for c, name in enumerate(names):
-        cam = cameras[name]
-        size = options.template_size(cam)
-        radius = max(1, int(round(options.search_radius(cam) * search_scale)))
-        uv_last = cam.project(p_last)
-        uv_guess = cam.project(p_guess)
-        min_std = options.min_contrast * float(np.std(images_last[name]))
-        for i in range(n):
-            tpl = extract_template(images_last[name], uv_last[i], size, min_std=min_std)
-            if tpl is None:
-                continue
-            peaks[i][c] = match_template_peaks(
-                images_next[name], tpl, uv_guess[i], radius, n_peaks=options.n_peaks,
-                min_score=options.min_correlation,
-            )
-    # Per landmark, the combination of peaks (one per view) that triangulates consistently
-    # (RMS reprojection error <= max_reprojection_px) with the highest summed correlation.
-    uv_new = np.full((len(names), n, 2), np.nan)
-    points = np.full((n, 3), np.nan)
-    corr = {name: np.full(n, np.nan) for name in names}
-    for i in range(n):
-        if any(not view for view in peaks[i]):
-            continue
-        combos = list(itertools.product(*peaks[i]))
-        uv = np.stack([[m.uv for m in combo] for combo in combos], axis=1)  # (views, K, 2)
-        xyz = triangulate(projections, uv, refine=True)
-        rms = reprojection_rms(projections, xyz, uv)
-        total = np.array([sum(m.score for m in combo) for combo in combos])
-        total[~(np.isfinite(rms) & (rms <= options.max_reprojection_px))] = -np.inf
-        best = int(np.argmax(total))
-        if not np.isfinite(total[best]):
-            continue
-        uv_new[:, i] = uv[:, best]
-        points[i] = xyz[best]
-        for c, name in enumerate(names):
-            corr[name][i] = combos[best][c].score
+    peaks = _landmark_peaks(cameras, names, p_last, p_guess, images_last, images_next,
+                            options, search_scale)
+    uv_new, points, corr = _consistent_matches(cameras, names, peaks, options)
     result_uv = {name: uv_new[c] for c, name in enumerate(names)}
     matched = np.all(np.isfinite(points), axis=1)
 

@@ -222,11 +222,6 @@ def classify(
     -------
     BoneStatus
         The first rule that applies; several ``low-score`` reasons are joined by ``"; "``.
-
-    Notes
-    -----
-    Longer than 80 lines because its parameters and results are documented in full; the code is
-    59 lines.
     """
     rules = rules or StatusRules()
     widths = list(image_widths) if image_widths is not None else [None] * len(edge_pixels)
