@@ -132,6 +132,54 @@ def _resolve(path: Path, value: str) -> Path:
     return (path.parent / text).resolve()
 
 
+def _volume_key(path: Path, line_no: int, key: str, value: str, volumes: list[dict]) -> None:
+    """Store a ``VolumeFlip``, ``VoxelSize`` or ``MeshFile`` line in the last volume's entry."""
+    if not volumes:
+        raise InputError(f"{path}: line {line_no}: {key} before any VolumeFile")
+    current = volumes[-1]
+    if key in current:
+        raise InputError(
+            f"{path}: line {line_no}: a second {key} for the volume of line "
+            f"{current['line']}"
+        )
+    if key == "VolumeFlip":
+        flips = _numbers(path, line_no, key, value, 3)
+        if any(f not in (0.0, 1.0) for f in flips):
+            raise InputError(f"{path}: line {line_no}: VolumeFlip values must be 0 or 1")
+        current[key] = tuple(bool(f) for f in flips)
+    elif key == "VoxelSize":
+        size = _numbers(path, line_no, key, value, 3)
+        if any(s <= 0 for s in size):
+            raise InputError(f"{path}: line {line_no}: VoxelSize must be positive")
+        current[key] = tuple(size)
+    else:
+        current[key] = _resolve(path, value)
+
+
+def _checked_volumes(path: Path, volumes: list[dict], version: str) -> list[AutoscoperVolume]:
+    """Return the volumes read, each with its ``VoxelSize`` (a ``MeshFile`` needs 1.2)."""
+    if not volumes:
+        raise InputError(f"{path}: no VolumeFile")
+    out_volumes = []
+    for vol in volumes:
+        if "VoxelSize" not in vol:
+            raise InputError(
+                f"{path}: line {vol['line']}: VolumeFile without VoxelSize (a TIFF volume has "
+                "no trustworthy voxel size of its own)"
+            )
+        if "MeshFile" in vol and version != "1.2":
+            raise InputError(f"{path}: MeshFile needs Version 1.2, the file says {version}")
+        out_volumes.append(
+            AutoscoperVolume(
+                path=vol["path"],
+                voxel_size=vol["VoxelSize"],
+                flip=vol.get("VolumeFlip", (False, False, False)),
+                mesh=vol.get("MeshFile"),
+            )
+        )
+    return out_volumes
+
+
 def read_autoscoper_cfg(path: str | os.PathLike[str]) -> AutoscoperConfig:
     """Read an Autoscoper trial configuration.
 
@@ -192,26 +240,7 @@ def read_autoscoper_cfg(path: str | os.PathLike[str]) -> AutoscoperConfig:
         elif key == "VolumeFile":
             volumes.append({"path": _resolve(path, value), "line": line_no})
         elif key in ("VolumeFlip", "VoxelSize", "MeshFile"):
-            if not volumes:
-                raise InputError(f"{path}: line {line_no}: {key} before any VolumeFile")
-            current = volumes[-1]
-            if key in current:
-                raise InputError(
-                    f"{path}: line {line_no}: a second {key} for the volume of line "
-                    f"{current['line']}"
-                )
-            if key == "VolumeFlip":
-                flips = _numbers(path, line_no, key, value, 3)
-                if any(f not in (0.0, 1.0) for f in flips):
-                    raise InputError(f"{path}: line {line_no}: VolumeFlip values must be 0 or 1")
-                current[key] = tuple(bool(f) for f in flips)
-            elif key == "VoxelSize":
-                size = _numbers(path, line_no, key, value, 3)
-                if any(s <= 0 for s in size):
-                    raise InputError(f"{path}: line {line_no}: VoxelSize must be positive")
-                current[key] = tuple(size)
-            else:
-                current[key] = _resolve(path, value)
+            _volume_key(path, line_no, key, value, volumes)
         elif key == "RenderResolution":
             w, h = _numbers(path, line_no, key, value, 2)
             if w <= 0 or h <= 0 or w != int(w) or h != int(h):
@@ -233,25 +262,7 @@ def read_autoscoper_cfg(path: str | os.PathLike[str]) -> AutoscoperConfig:
             f"{path}: {len(cameras)} mayaCam_csv but {len(camera_dirs)} CameraRootDir "
             "(one image folder per camera)"
         )
-    if not volumes:
-        raise InputError(f"{path}: no VolumeFile")
-    out_volumes = []
-    for vol in volumes:
-        if "VoxelSize" not in vol:
-            raise InputError(
-                f"{path}: line {vol['line']}: VolumeFile without VoxelSize (a TIFF volume has "
-                "no trustworthy voxel size of its own)"
-            )
-        if "MeshFile" in vol and version != "1.2":
-            raise InputError(f"{path}: MeshFile needs Version 1.2, the file says {version}")
-        out_volumes.append(
-            AutoscoperVolume(
-                path=vol["path"],
-                voxel_size=vol["VoxelSize"],
-                flip=vol.get("VolumeFlip", (False, False, False)),
-                mesh=vol.get("MeshFile"),
-            )
-        )
+    out_volumes = _checked_volumes(path, volumes, version)
     return AutoscoperConfig(
         path=path.resolve(),
         version=version,

@@ -195,6 +195,32 @@ def volume_as_tiff_stack(volume: Any) -> tuple[np.ndarray, tuple[bool, bool, boo
     return pages, flip, tf
 
 
+def _volume_as_autoscoper(bone: str, spec: Any, out: Path) -> tuple[Any, np.ndarray]:
+    """Write a bone's volume as ``out/volumes/<bone>.tif`` and its mesh in that volume's frame.
+
+    Returns the cfg's volume entry and ``tf_model_volume`` (Autoscoper's volume coordinates to
+    the model's): a pose of the model times it is the volume's pose.
+    """
+    import tifffile
+
+    from fluorotrack.io.autoscoper_cfg import AutoscoperVolume
+    from fluorotrack.io.meshes import read_mesh, write_mesh
+    from fluorotrack.models.volume import read_bone_volume
+
+    pages, flip, tf_model_volume = volume_as_tiff_stack(read_bone_volume(spec.volume))
+    tif = out / "volumes" / f"{bone}.tif"
+    tif.parent.mkdir(parents=True, exist_ok=True)
+    tifffile.imwrite(tif, pages, photometric="minisblack")
+    spacing = np.linalg.norm(read_bone_volume(spec.volume).affine[:3, :3], axis=0)
+    vertices, faces = read_mesh(spec.mesh)
+    inv = np.linalg.inv(tf_model_volume)
+    mesh = write_mesh(out / "meshes" / f"{bone}.stl",
+                      vertices @ inv[:3, :3].T + inv[:3, 3], faces)
+    volume = AutoscoperVolume(path=tif, voxel_size=tuple(float(s) for s in spacing),
+                              flip=flip, mesh=mesh)
+    return volume, tf_model_volume
+
+
 def export_autoscoper(
     result: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -221,8 +247,6 @@ def export_autoscoper(
         No poses, no trial, a pose outside the trial's frames, a volume that is not a box
         grid.
     """
-    import tifffile
-
     from fluorotrack.io.autoscoper import write_tra
     from fluorotrack.io.autoscoper_cfg import (
         AutoscoperConfig,
@@ -231,7 +255,6 @@ def export_autoscoper(
     )
     from fluorotrack.io.meshes import read_mesh, write_mesh
     from fluorotrack.io.trial import load_trial
-    from fluorotrack.models.volume import read_bone_volume
     from fluorotrack.pipeline.autoscoper_import import RECORD_NAME
 
     poses_csv = result_poses(result)
@@ -260,17 +283,8 @@ def export_autoscoper(
             poses = tfs
         elif spec.volume is not None:
             volume_name = bone
-            pages, flip, tf_model_volume = volume_as_tiff_stack(read_bone_volume(spec.volume))
-            tif = out / "volumes" / f"{bone}.tif"
-            tif.parent.mkdir(parents=True, exist_ok=True)
-            tifffile.imwrite(tif, pages, photometric="minisblack")
-            spacing = np.linalg.norm(read_bone_volume(spec.volume).affine[:3, :3], axis=0)
-            vertices, faces = read_mesh(spec.mesh)
-            inv = np.linalg.inv(tf_model_volume)
-            mesh = write_mesh(out / "meshes" / f"{bone}.stl",
-                              vertices @ inv[:3, :3].T + inv[:3, 3], faces)
-            volumes.append(AutoscoperVolume(path=tif, voxel_size=tuple(float(s) for s in spacing),
-                                            flip=flip, mesh=mesh))
+            volume, tf_model_volume = _volume_as_autoscoper(bone, spec, out)
+            volumes.append(volume)
             poses = tfs @ tf_model_volume
         else:
             volume_name = bone

@@ -239,6 +239,120 @@ def _check_exists(cfg: Path, what: str, path: Path, *, folder: bool = False) -> 
         raise InputError(f"{cfg}: {what} {path}: no such {'folder' if folder else 'file'}")
 
 
+def _checked_config(cfg: Path, options: AutoscoperImportOptions) -> Any:
+    """Read the cfg; check its cameras, image folders, volumes and meshes exist; pick volumes."""
+    from fluorotrack.io.autoscoper_cfg import read_autoscoper_cfg
+
+    config = read_autoscoper_cfg(cfg)
+    if len(config.cameras) < 2:
+        raise InputError(f"{cfg}: {len(config.cameras)} camera; fluorotrack needs two or more")
+    for cam in config.cameras:
+        _check_exists(cfg, "mayaCam_csv", cam)
+    for folder in config.camera_dirs:
+        _check_exists(cfg, "CameraRootDir", folder, folder=True)
+    available = [v.name for v in config.volumes]
+    if options.volumes is not None:
+        missing = [v for v in options.volumes if v not in available]
+        if missing or not options.volumes:
+            raise InputError(
+                f"{cfg}: no volume {missing[0] if missing else '(none chosen)'!r} (volumes: "
+                f"{', '.join(available)})"
+            )
+        config = replace(config, volumes=[v for v in config.volumes if v.name in options.volumes])
+    for vol in config.volumes:
+        _check_exists(cfg, "VolumeFile", vol.path)
+        if vol.mesh is not None:
+            _check_exists(cfg, "MeshFile", vol.mesh)
+    return config
+
+
+def _import_bone(name: str, vol: Any, out: Path, options: AutoscoperImportOptions
+                 ) -> ImportedBone:
+    """Write one volume as NIfTI and its mesh (the cfg's MeshFile, or thresholded)."""
+    from fluorotrack.io.meshes import read_mesh, write_mesh
+    from fluorotrack.models.tiff_volume import read_tiff_volume
+    from fluorotrack.pipeline.meshes import build_bone_model
+
+    volume = read_tiff_volume(vol.path, vol.voxel_size, vol.flip)
+    nifti = _write_nifti(volume, out / "volumes" / f"{name}.nii.gz", options.intercept)
+    if vol.mesh is not None:
+        vertices, faces = read_mesh(vol.mesh)
+        mesh_path = write_mesh(out / "meshes" / f"{name}{vol.mesh.suffix.lower()}",
+                               vertices, faces)
+        stale = mesh_path.with_suffix("").with_suffix(".frame.json")
+        if stale.exists():
+            stale.unlink()
+        return ImportedBone(name, vol.name, vol.path, nifti, mesh_path, "MeshFile", "",
+                            int(len(faces)), None)
+    try:
+        mask, rule = _mask(volume.data, options)
+    except InputError as exc:
+        raise InputError(f"{vol.path}: {exc}") from None
+    built = build_bone_model(
+        mask, volume.affine, name, out / "meshes", target_faces=options.target_faces,
+        provenance={"source": str(vol.path), "threshold": rule},
+    )
+    return ImportedBone(
+        name, vol.name, vol.path, nifti, built.mesh_path, "threshold", rule,
+        int(built.quality["n_faces"]), float(built.quality["volume_ratio"]),
+    )
+
+
+def _tracked_poses(config: Any, cfg: Path, bones: list[ImportedBone],
+                   spec_bones: dict[str, Any], out: Path) -> Path | None:
+    """Write the cfg's ``.tra`` poses as ``out/tracked/poses.csv`` (None when it has none).
+
+    A bone's pose in frame 0 becomes its ``initial_pose`` in ``spec_bones``.
+    """
+    from fluorotrack.io.images import open_frames
+    from fluorotrack.io.poses import PoseRow, write_poses_csv
+
+    tracked_rows = []
+    for bone, vol in zip(bones, config.volumes, strict=True):
+        tra = config.path.parent / config.tracking_folder / f"{cfg.stem}_{vol.name}.tra"
+        if tra.is_file():
+            n = open_frames(config.camera_dirs[0]).n_frames
+            for frame, tf in enumerate(read_tracking(tra, n)):
+                if np.all(np.isfinite(tf)):
+                    tracked_rows.append(PoseRow(frame, bone.name, tf, {}))
+                    if frame == 0:
+                        spec_bones[bone.name]["initial_pose"] = tf
+    tracked = None
+    if tracked_rows:
+        tracked = out / "tracked" / "poses.csv"
+        tracked.parent.mkdir(parents=True, exist_ok=True)
+        write_poses_csv(tracked, sorted(tracked_rows, key=lambda r: (r.frame, r.bone)))
+    return tracked
+
+
+def _import_record(config: Any, cfg: Path, bones: list[ImportedBone],
+                   options: AutoscoperImportOptions) -> dict[str, Any]:
+    """Return ``autoscoper.json``: what the export needs to write the trial back."""
+    return {
+        "format": RECORD_FORMAT,
+        "cfg": str(config.path),
+        "version": config.version,
+        "task": cfg.stem,
+        "cameras": [str(c) for c in config.cameras],
+        "camera_dirs": [str(d) for d in config.camera_dirs],
+        "render_resolution": list(config.render_resolution),
+        "optimization_offsets": list(config.optimization_offsets),
+        "intercept": options.intercept,
+        "volumes": [
+            {
+                "bone": b.name,
+                "volume_name": b.volume_name,
+                "file": str(v.path),
+                "voxel_size": list(v.voxel_size),
+                "flip": [int(f) for f in v.flip],
+                "mesh_file": None if v.mesh is None else str(v.mesh),
+                "threshold": b.threshold,
+            }
+            for b, v in zip(bones, config.volumes, strict=True)
+        ],
+    }
+
+
 def import_autoscoper(
     cfg: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -267,37 +381,12 @@ def import_autoscoper(
         threshold no voxel reaches, or a written trial that does not load.
     """
     from fluorotrack.io._files import atomic_write_json
-    from fluorotrack.io.autoscoper_cfg import read_autoscoper_cfg
-    from fluorotrack.io.images import open_frames
-    from fluorotrack.io.meshes import read_mesh, write_mesh
-    from fluorotrack.io.poses import PoseRow, write_poses_csv
     from fluorotrack.io.trial import load_trial, write_trial
-    from fluorotrack.models.tiff_volume import read_tiff_volume
-    from fluorotrack.pipeline.meshes import build_bone_model
 
     options = options or AutoscoperImportOptions()
     cfg = Path(cfg)
     out = Path(out).resolve()  # the trial.toml paths are relative to it, whatever the cwd
-    config = read_autoscoper_cfg(cfg)
-    if len(config.cameras) < 2:
-        raise InputError(f"{cfg}: {len(config.cameras)} camera; fluorotrack needs two or more")
-    for cam in config.cameras:
-        _check_exists(cfg, "mayaCam_csv", cam)
-    for folder in config.camera_dirs:
-        _check_exists(cfg, "CameraRootDir", folder, folder=True)
-    available = [v.name for v in config.volumes]
-    if options.volumes is not None:
-        missing = [v for v in options.volumes if v not in available]
-        if missing or not options.volumes:
-            raise InputError(
-                f"{cfg}: no volume {missing[0] if missing else '(none chosen)'!r} (volumes: "
-                f"{', '.join(available)})"
-            )
-        config = replace(config, volumes=[v for v in config.volumes if v.name in options.volumes])
-    for vol in config.volumes:
-        _check_exists(cfg, "VolumeFile", vol.path)
-        if vol.mesh is not None:
-            _check_exists(cfg, "MeshFile", vol.mesh)
+    config = _checked_config(cfg, options)
     names = bone_names_for([v.name for v in config.volumes], options.bone_names, cfg)
 
     out.mkdir(parents=True, exist_ok=True)
@@ -312,32 +401,8 @@ def import_autoscoper(
     bones: list[ImportedBone] = []
     spec_bones: dict[str, Any] = {}
     for name, vol in zip(names, config.volumes, strict=True):
-        volume = read_tiff_volume(vol.path, vol.voxel_size, vol.flip)
-        nifti = _write_nifti(volume, out / "volumes" / f"{name}.nii.gz", options.intercept)
-        if vol.mesh is not None:
-            vertices, faces = read_mesh(vol.mesh)
-            mesh_path = write_mesh(out / "meshes" / f"{name}{vol.mesh.suffix.lower()}",
-                                   vertices, faces)
-            stale = mesh_path.with_suffix("").with_suffix(".frame.json")
-            if stale.exists():
-                stale.unlink()
-            bones.append(ImportedBone(name, vol.name, vol.path, nifti, mesh_path, "MeshFile",
-                                      "", int(len(faces)), None))
-        else:
-            try:
-                mask, rule = _mask(volume.data, options)
-            except InputError as exc:
-                raise InputError(f"{vol.path}: {exc}") from None
-            built = build_bone_model(
-                mask, volume.affine, name, out / "meshes", target_faces=options.target_faces,
-                provenance={"source": str(vol.path), "threshold": rule},
-            )
-            mesh_path = built.mesh_path
-            bones.append(ImportedBone(
-                name, vol.name, vol.path, nifti, mesh_path, "threshold", rule,
-                int(built.quality["n_faces"]), float(built.quality["volume_ratio"]),
-            ))
-        spec_bones[name] = {"mesh": mesh_path, "volume": nifti}
+        bones.append(_import_bone(name, vol, out, options))
+        spec_bones[name] = {"mesh": bones[-1].mesh, "volume": bones[-1].volume}
 
     spec = {
         "name": cfg.stem,
@@ -349,46 +414,10 @@ def import_autoscoper(
         # left them, so no overlap may be forgiven there (penalty_relative)
         "registration": {"penalty_relative": False},
     }
-    tracked_rows = []
-    for bone, vol in zip(bones, config.volumes, strict=True):
-        tra = config.path.parent / config.tracking_folder / f"{cfg.stem}_{vol.name}.tra"
-        if tra.is_file():
-            n = open_frames(config.camera_dirs[0]).n_frames
-            for frame, tf in enumerate(read_tracking(tra, n)):
-                if np.all(np.isfinite(tf)):
-                    tracked_rows.append(PoseRow(frame, bone.name, tf, {}))
-                    if frame == 0:
-                        spec_bones[bone.name]["initial_pose"] = tf
-    tracked = None
-    if tracked_rows:
-        tracked = out / "tracked" / "poses.csv"
-        tracked.parent.mkdir(parents=True, exist_ok=True)
-        write_poses_csv(tracked, sorted(tracked_rows, key=lambda r: (r.frame, r.bone)))
+    tracked = _tracked_poses(config, cfg, bones, spec_bones, out)
     trial_path = write_trial(out, spec)
     trial = load_trial(trial_path)
-    record = {
-        "format": RECORD_FORMAT,
-        "cfg": str(config.path),
-        "version": config.version,
-        "task": cfg.stem,
-        "cameras": [str(c) for c in config.cameras],
-        "camera_dirs": [str(d) for d in config.camera_dirs],
-        "render_resolution": list(config.render_resolution),
-        "optimization_offsets": list(config.optimization_offsets),
-        "intercept": options.intercept,
-        "volumes": [
-            {
-                "bone": b.name,
-                "volume_name": b.volume_name,
-                "file": str(v.path),
-                "voxel_size": list(v.voxel_size),
-                "flip": [int(f) for f in v.flip],
-                "mesh_file": None if v.mesh is None else str(v.mesh),
-                "threshold": b.threshold,
-            }
-            for b, v in zip(bones, config.volumes, strict=True)
-        ],
-    }
+    record = _import_record(config, cfg, bones, options)
     record_path = out / RECORD_NAME
     atomic_write_json(record_path, record)
     return AutoscoperImportResult(
