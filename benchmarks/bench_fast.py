@@ -15,7 +15,7 @@ Figures, all measured in the same run on the same frames:
   the per-axis differences analytic - fd.
 - peak memory of one ``drr-analytic`` registration of 4 bones at 2688 x 2208 (the paper's
   resolution): the binning-2 frames upsampled by 2 with the cameras rescaled to match, in a
-  fresh process (its peak resident set, ``ru_maxrss``).
+  fresh process (its peak resident set, ``VmHWM``).
 
 ``--smoke``: single-L1 at binning 8 (a plain preset: quick to simulate), one frame, no memory
 run (figures mean nothing). ``--threads`` sets numba's threads (default: numba's, i.e. the cores).
@@ -121,14 +121,23 @@ def upsampled_memory(trial_path: Path, frame: int) -> float:
     """Peak RSS (MB) of a fresh process registering one frame upsampled to 2688 x 2208."""
     root = str(Path(__file__).resolve().parents[1])
     code = (
-        f"import json, resource, sys; sys.path.insert(0, {root!r}); "
-        "from benchmarks.bench_fast import register_upsampled; "
+        f"import json, sys; sys.path.insert(0, {root!r}); "
+        "from benchmarks.bench_fast import peak_mb, register_upsampled; "
         f"register_upsampled({str(trial_path)!r}, {int(frame)}); "
-        "print(json.dumps(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0))"
+        "print(json.dumps(peak_mb()))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, env=dict(os.environ))
     return float(out.stdout.strip().splitlines()[-1])
+
+
+def peak_mb() -> float:
+    """This process's peak resident set, MB: ``VmHWM`` (``ru_maxrss`` survives ``exec``, so
+    a child started by a large parent would report the parent's peak)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return float(line.split()[1]) / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def register_upsampled(trial_path: str, frame: int) -> None:
