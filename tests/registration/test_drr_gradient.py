@@ -86,3 +86,20 @@ def test_drr_gradient_points_uphill(phantoms, scene) -> None:
     step = 1e-2 * grad / np.abs(grad).max()
     moved = perturbed_poses(start, world_centres(start, centroids), step)
     assert term.value(moved) > value
+
+
+def test_drr_gradient_is_bit_identical_for_any_thread_count(scene) -> None:
+    """Fixed point blocks, added in order: the same bits with 1 thread or all of them."""
+    import numba
+
+    term, _, _, start = scene
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = term.value_and_grad(start)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        many = term.value_and_grad(start)
+    finally:
+        numba.set_num_threads(before)
+    assert one[0] == many[0]
+    assert np.array_equal(one[1], many[1])
