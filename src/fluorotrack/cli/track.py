@@ -36,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-template", action="store_true",
                         help="no template matching: constant-velocity prediction only "
                         "(same as --predictor velocity)")
+    parser.add_argument("--optimizer", choices=("analytic", "fd"), default=None,
+                        help="registration of each frame: analytic (joint L-BFGS-B on "
+                        "analytic gradients) or fd (BFGS on finite differences); default: "
+                        "the trial's [registration] optimizer, else analytic wherever every "
+                        "term has a gradient")
     parser.add_argument("--initial", type=Path, default=None, metavar="POSES_CSV",
                         help="take the first tracked frame's starting poses from this "
                         "poses.csv (e.g. a forward run's, to track backwards with --reverse)")
@@ -52,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         frames=args.frames, reverse=args.reverse, resume=args.resume, overwrite=args.overwrite,
         predictor="velocity" if args.no_template else args.predictor, initial=args.initial,
         direction=args.direction,
+        optimizer=args.optimizer,
     )
     summary = track_trial(args.trial, args.output, options, reporter=ConsoleReporter())
     grid = Table(title="tracking", show_edge=False)

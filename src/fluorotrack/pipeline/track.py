@@ -33,6 +33,9 @@ class TrackOptions:
     direction : str
         ``forward``, ``backward`` or ``both`` (:mod:`fluorotrack.tracking.directions`: two
         runs, compared and merged per frame).
+    optimizer : str or None
+        ``analytic`` or ``fd`` (the registration of each frame); None: the trial's
+        ``[registration] optimizer``, else analytic wherever every term has a gradient.
     """
 
     frames: str | None = None
@@ -42,6 +45,7 @@ class TrackOptions:
     predictor: str | None = None
     initial: Path | None = None
     direction: str = "forward"
+    optimizer: str | None = None
 
 
 def initial_from(path: Path, frame: int, bones: list[str]) -> dict[str, Any]:
@@ -69,6 +73,17 @@ def tracking_registrar(trial: Any) -> Any:
     options = RegistrationOptions.from_mapping(registration_table(trial),
                                                source=f"{trial.path}: [registration]")
     return registrar_from_trial(trial, options)
+
+
+def _registration(trial: Any, options: TrackOptions) -> Any:
+    """Return the run's registration options: the trial's, with ``--optimizer``."""
+    if options.optimizer is None:
+        return None
+    from fluorotrack.registration.options import RegistrationOptions
+    from fluorotrack.tracking.options import registration_table
+
+    table = {**registration_table(trial), "optimizer": options.optimizer}
+    return RegistrationOptions.from_mapping(table, source=f"{trial.path}: [registration]")
 
 
 def track_trial(
@@ -156,7 +171,7 @@ def track_frames(
         start, stop = frames.start, frames.stop
     order = frame_order(start, stop,
                         reverse=options.reverse or options.direction == "backward")
-    tracker = Tracker(trial, options=tracking)
+    tracker = Tracker(trial, options=tracking, registration=_registration(trial, options))
     if initial is None:
         initial = _starting_poses(trial, tracker, options, out, order, reporter)
     else:
