@@ -188,3 +188,30 @@ def test_pathlength_mode_recovers_a_perturbed_pose(phantoms, fine_cameras, lump,
     paper = FrameRegistrar(fine_cameras, {"lump": lump})
     with pytest.raises(InputError, match="attenuation"):
         registrar.similarity(paper.prepare(one_bone_images), [np.eye(4)])
+
+
+def test_pathlength_mode_with_the_analytic_optimizer_recovers_the_pose(
+        phantoms, fine_cameras, lump, one_bone_images):
+    log_images = {
+        c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
+                   ).astype(np.uint16)
+        for c, im in one_bone_images.items()
+    }
+    rng = np.random.default_rng(5)
+    init = {"lump": phantoms.perturb(np.eye(4), lump.centroid, rng, mm=2.0, deg=2.0)}
+    results = {}
+    for optimizer in ("analytic", "fd"):
+        opts = RegistrationOptions(similarity="pathlength", optimizer=optimizer)
+        registrar = FrameRegistrar(fine_cameras, {"lump": lump}, options=opts)
+        results[optimizer] = registrar.register(registrar.prepare(log_images, frame=0), init)
+    res = results["analytic"]
+    assert res.stages[0]["level"].startswith("fine")
+    t, r = pose_errors(res.poses["lump"], np.eye(4), lump.centroid)
+    t_fd, r_fd = pose_errors(results["fd"].poses["lump"], np.eye(4), lump.centroid)
+    assert t < max(0.05, 1.2 * t_fd) and r < max(0.15, 1.2 * r_fd), (t, r, t_fd, r_fd)
+    assert res.objective > res.initial_objective
+    assert res.evaluations < results["fd"].evaluations
+    shell = RegistrationOptions(similarity="pathlength", pathlength_shell_mm=1.0,
+                                optimizer="analytic")
+    with pytest.raises(InputError, match="two-density"):
+        shell.use_analytic([False])

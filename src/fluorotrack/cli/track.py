@@ -39,8 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--optimizer", choices=("analytic", "fd"), default=None,
                         help="registration of each frame: analytic (joint L-BFGS-B on "
                         "analytic gradients) or fd (BFGS on finite differences); default: "
-                        "the trial's [registration] optimizer, else analytic wherever every "
-                        "term has a gradient")
+                        "the trial's [registration] optimizer, else fd")
     parser.add_argument("--initial", type=Path, default=None, metavar="POSES_CSV",
                         help="take the first tracked frame's starting poses from this "
                         "poses.csv (e.g. a forward run's, to track backwards with --reverse)")

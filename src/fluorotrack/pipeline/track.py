@@ -35,7 +35,7 @@ class TrackOptions:
         runs, compared and merged per frame).
     optimizer : str or None
         ``analytic`` or ``fd`` (the registration of each frame); None: the trial's
-        ``[registration] optimizer``, else analytic wherever every term has a gradient.
+        ``[registration] optimizer``, else the options' default.
     """
 
     frames: str | None = None

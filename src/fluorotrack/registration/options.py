@@ -307,6 +307,13 @@ class RegistrationOptions:
         has_volume : list of bool
             Per bone, whether it has a CT volume.
         """
+        if self.similarity == "pathlength":
+            if self.pathlength_shell_mm > 0:
+                return ("the two-density pathlength model (pathlength_shell_mm > 0) has no "
+                        "analytic gradient")
+            if self.pyramid:
+                return "the pyramid (pyramid = true) is a schedule of the finite differences"
+            return None
         if self.similarity != "drr":
             return f"the {self.similarity!r} similarity has no analytic gradient"
         if self.drr_edge_weight > 0:

@@ -67,6 +67,7 @@ from fluorotrack.registration.options import (  # noqa: F401  (re-exported)
     SIMILARITY_MODES,
     RegistrationOptions,
 )
+from fluorotrack.registration.pathlength_solve import register_pathlength
 from fluorotrack.registration.penalty import PenetrationPenalty
 from fluorotrack.registration.penalty_gradient import PenaltyTerm
 from fluorotrack.registration.result import FrameResult, PreparedFrame
@@ -427,6 +428,8 @@ class FrameRegistrar:
         >= 1 mm, the neighbours' context updated at the start of each, the penalty as
         ``penalty_stages`` says; the step only sets the first move's length.
         """
+        if self.options.similarity == "pathlength":
+            return register_pathlength(self, prepared, problem, before, frame=frame, start=start)
         opt = self.options
         bones = list(self.bones.values())
         centroids = [b.centroid for b in bones]
