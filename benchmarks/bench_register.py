@@ -57,21 +57,26 @@ CONFIGS: dict[str, dict] = {
     # RECOMMENDED_SETTINGS of registration.solve: the default of `fluorotrack register`
     "pathlength-penalty-last-tol": {"similarity": "pathlength", "pathlength_sigma": 2.0,
                                     "penalty_stages": "last", "penalty_tolerance_mm": 0.3},
-    # DRRs of each bone's CT (issue 12), penalty relative to the CT arrangement
-    "drr": {"similarity": "drr", "drr_point_px": 1.5, "penalty_stages": "last",
-            "penalty_tolerance_mm": 0.3, "penalty_relative": True},
+    # DRRs of each bone's CT (issue 12), penalty relative to the CT arrangement; the
+    # finest step on a final level at 0.25 mm (RECOMMENDED_WITH_VOLUMES)
+    "drr": {"similarity": "drr", "drr_point_px": 1.5, "drr_final_pixel_mm": 0.25,
+            "penalty_stages": "last", "penalty_tolerance_mm": 0.3, "penalty_relative": True},
+    # the same without the final level (every fine step at 0.5 mm)
+    "drr-no-final": {"similarity": "drr", "drr_point_px": 1.5, "penalty_stages": "last",
+                     "penalty_tolerance_mm": 0.3, "penalty_relative": True},
     "drr-edge": {"similarity": "drr", "drr_point_px": 1.5, "drr_edge_weight": 1.0,
                  "penalty_stages": "last", "penalty_tolerance_mm": 0.3,
                  "penalty_relative": True},
 }
 #: Settings run on the foreign trial (rendered by other code), from its initial poses and
 #: from its truth.
-FOREIGN = ("paper", "paper-no-penalty", "pathlength-penalty-last-tol", "drr", "drr-edge")
+FOREIGN = ("paper", "paper-no-penalty", "pathlength-penalty-last-tol", "drr", "drr-no-final",
+           "drr-edge")
 #: Where the foreign trial lies (skipped when absent).
 FOREIGN_TRIAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "foreign-trials" \
     / "upper4-static"
 #: Settings also run on single-L1 (one bone: no penalty involved).
-SINGLE = ("paper", "gradient-no-penalty", "pathlength", "drr", "drr-edge")
+SINGLE = ("paper", "gradient-no-penalty", "pathlength", "drr", "drr-no-final", "drr-edge")
 #: Settings also run on images rendered from the meshes themselves.
 IDEAL = ("paper", "paper-no-penalty", "paper-penalty-last", "paper-penalty-last-tol")
 

@@ -8,6 +8,7 @@ the registration's splatting renderer and coarser voxels never made them.
 import numpy as np
 import pytest
 
+from fluorotrack.errors import InputError
 from fluorotrack.imaging.drr import render_drr
 from fluorotrack.models.bone_volume import (
     MU_WATER_PER_MM,
@@ -191,6 +192,34 @@ def test_drr_recovers_pose_for_every_grey_level_mapping(
     assert t < 0.15 and r < 0.3, (t, r)
     assert res.bone_status["lump"] == "ok" and res.status == "ok"
     assert res.scores["lump"] > res.initial_scores["lump"]
+
+
+@pytest.mark.parametrize(
+    ("options", "expected"),
+    [
+        ({"drr_coarse_step_mm": 0.5}, ("coarse", "coarse", "coarse", "fine")),
+        ({"drr_final_pixel_mm": 0.5}, ("coarse", "coarse", "fine", "final")),
+    ],
+)
+def test_drr_levels_follow_the_step_schedule(phantoms, drr_cameras, lump, lump_volume,
+                                             options, expected):
+    """Steps of at least ``drr_coarse_step_mm`` run on the coarse level, those of at most
+    ``drr_final_step_mm`` on the final level when it is on, the rest on the fine level
+    (recorded per stage in ``stages``); the pose is still found."""
+    images = render_frames(phantoms, drr_cameras, {"lump": lump}, {"lump": np.eye(4)}, seed=3)
+    res, _ = _register(phantoms, drr_cameras, {"lump": lump}, {"lump": lump_volume}, images,
+                       seed=5, **options)
+    levels = {st["step"]: st["drr_level"] for st in res.stages}
+    assert levels == dict(zip((2.0, 1.0, 0.5, 0.25), expected, strict=True)), levels
+    t, r = _errors(res.poses["lump"], lump.centroid)
+    assert t < 0.25 and r < 0.5, (t, r)
+
+
+def test_drr_level_options_are_checked():
+    with pytest.raises(InputError, match="drr_coarse_step_mm"):
+        RegistrationOptions(similarity="drr", drr_coarse_step_mm=0.0)
+    with pytest.raises(InputError, match="drr_final_pixel_mm"):
+        RegistrationOptions(similarity="drr", drr_final_pixel_mm=-1.0)
 
 
 def test_drr_two_bones_one_without_volume(phantoms, drr_cameras, lump_volume):

@@ -42,3 +42,25 @@ def test_iteration_cap_reports_not_converged():
 def test_rejects_bad_block_size():
     with pytest.raises(ValueError):
         fd_bfgs(lambda x: 0.0, np.zeros(5))
+
+
+def test_exact_terms_keep_a_hinge_penalty_from_stalling_the_stage():
+    """A penalty that is zero near the optimum but positive within one step ``h`` of it:
+    differentiated with ``h`` it gives a gradient pointing away from a barrier the point
+    does not touch and the stage stalls; with its own small step the optimum is reached."""
+
+    def image(x, _b=0):
+        return 0.01 * (x[0] - 1.25) ** 2
+
+    def penalty(x, _b=0):
+        return 1000.0 * max(0.0, x[0] - 1.3)
+
+    def total(x):
+        return image(x) + penalty(x)
+
+    stalled = fd_bfgs(total, np.array([0.9]), steps=(0.25,), block_size=1)
+    assert abs(stalled.x[0] - 1.15) < 1e-9
+    assert stalled.message.startswith("no decrease along steepest descent")
+    res = fd_bfgs(total, np.array([0.9]), steps=(0.25,), block_fun=image, block_size=1,
+                  exact_block_fun=penalty)
+    assert abs(res.x[0] - 1.25) < 0.01 and res.converged

@@ -130,8 +130,9 @@ class DrrLevels:
         coarse: bool,
         fields: Mapping[str, np.ndarray | None] | None = None,
         context: bool = True,
+        final: bool = False,
     ) -> DrrSimilarity:
-        """Return the ``drr`` similarity of a frame at the coarse or the fine level.
+        """Return the ``drr`` similarity of a frame at the coarse, fine or final level.
 
         Parameters
         ----------
@@ -149,10 +150,15 @@ class DrrLevels:
             ends they fix the pixels the correlations use (:mod:`.drr_masks`).
         context : bool, optional
             Passed to :class:`~.drr_similarity.DrrSimilarity` (False: the analytic path).
+        final : bool, optional
+            The final level (when ``drr_final_pixel_mm > 0``).
         """
         opt = self.options
-        pixel_mm = opt.drr_coarse_pixel_mm if coarse and opt.drr_coarse_pixel_mm > 0 \
-            else opt.drr_pixel_mm
+        pixel_mm = opt.drr_pixel_mm
+        if coarse and opt.drr_coarse_pixel_mm > 0:
+            pixel_mm = opt.drr_coarse_pixel_mm
+        elif final and opt.drr_final_pixel_mm > 0:
+            pixel_mm = opt.drr_final_pixel_mm
         b = self.factor(pixel_mm, initial)
         cameras = {c: binned_camera(cam, b) for c, cam in self.cameras.items()}
         spacing = opt.drr_point_px * b / self.px_per_mm(initial)

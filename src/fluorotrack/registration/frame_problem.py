@@ -86,3 +86,14 @@ class FrameProblem:
         if self.penalised:
             value -= 2.0 * self.mu * sum(self._depth(tfs, a, b) for a, b in self.partners[i])
         return -value
+
+    def image_block_objective(self, x: np.ndarray, i: int) -> float:
+        """``-S_i``: the image part of :meth:`block_objective`."""
+        return -self.current.score(i, self.poses_of(x, only=i)[i])
+
+    def block_penalty(self, x: np.ndarray, i: int) -> float:
+        """Return the penalty part of :meth:`block_objective` (0 while not penalised)."""
+        if not self.penalised:
+            return 0.0
+        tfs = self.poses_of(x, only=i)
+        return 2.0 * self.mu * sum(self._depth(tfs, a, b) for a, b in self.partners[i])

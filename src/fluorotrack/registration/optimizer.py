@@ -10,6 +10,12 @@ starting from the previous run's result with a fresh inverse Hessian:
   coordinate ``k``. When the objective is a sum of per-block terms (one block of
   parameters per bone) and ``block_fun(x, b)`` returns the part of the objective that
   depends on block ``b``, only that part is evaluated for the coordinates of block ``b``.
+  Terms given as ``exact_block_fun(x, b)`` instead are differentiated with the small step
+  ``exact_step`` whatever ``h`` is: ``h`` smooths the image terms (coarse to fine), but a
+  geometric term with a hinge, such as a penetration penalty that is zero at ``x`` and
+  positive at ``x + h e_k``, would get from the wide step a gradient that points away from
+  a barrier the pose does not touch, large enough (1000 per mm) to drown the image terms:
+  the line search along it then fails and the stage ends where it began.
 * direction ``p = -H g`` with the BFGS inverse Hessian ``H``, started as
   ``(h / |g|) I`` (a first step of length ``h``) and rescaled by ``s.y / y.y`` before the
   first update (Nocedal & Wright, Eq. 6.20); updates with ``s.y <= 0`` are skipped. A
@@ -83,18 +89,30 @@ class _Counter:
         return float(self._block_fun(x, b))
 
 
+def _central(fun: Callable[[np.ndarray, int], float], x: np.ndarray, k: int, b: int,
+             h: float) -> float:
+    xp = x.copy()
+    xp[k] += h
+    xm = x.copy()
+    xm[k] -= h
+    return (fun(xp, b) - fun(xm, b)) / (2.0 * h)
+
+
 def fd_gradient(
-    counter: _Counter, x: np.ndarray, h: float, block_size: int
+    counter: _Counter, x: np.ndarray, h: float, block_size: int,
+    exact: tuple[Callable[[np.ndarray, int], float], float] | None = None,
 ) -> np.ndarray:
-    """Central finite-difference gradient with step ``h`` (per-block partial objectives)."""
+    """Central finite-difference gradient with step ``h`` (per-block partial objectives).
+
+    ``exact = (exact_block_fun, exact_step)`` adds the central differences of those terms
+    with their own small step (module notes).
+    """
     g = np.zeros_like(x)
     for k in range(x.size):
         b = k // block_size
-        xp = x.copy()
-        xp[k] += h
-        xm = x.copy()
-        xm[k] -= h
-        g[k] = (counter.block(xp, b) - counter.block(xm, b)) / (2.0 * h)
+        g[k] = _central(counter.block, x, k, b, h)
+        if exact is not None:
+            g[k] += _central(exact[0], x, k, b, exact[1])
     return g
 
 
@@ -119,6 +137,8 @@ def fd_bfgs(
     max_step: float = 5.0,
     max_halvings: int = 8,
     gradient: Callable[[np.ndarray], np.ndarray] | None = None,
+    exact_block_fun: Callable[[np.ndarray, int], float] | None = None,
+    exact_step: float = 0.01,
 ) -> OptimizerResult:
     """Minimise ``fun`` by BFGS restarted at each finite-difference step size.
 
@@ -150,6 +170,11 @@ def fd_bfgs(
         ``gradient(x) -> (n,) array``, the exact gradient of ``fun``: used instead of the
         central differences (``steps`` then only set the first step's length of each run
         and the ``xtol`` scale); each call counts as one evaluation.
+    exact_block_fun : callable, optional
+        ``exact_block_fun(x, b) -> float``: terms of ``fun`` (depending on block ``b``) left
+        out of ``block_fun`` and differentiated with ``exact_step`` (module notes).
+    exact_step : float, optional
+        Finite-difference step of ``exact_block_fun`` (units of ``x``).
 
     Returns
     -------
@@ -159,6 +184,7 @@ def fd_bfgs(
     if x.size % block_size:
         raise ValueError(f"x0 has {x.size} parameters, not a multiple of {block_size}")
     counter = _Counter(fun, block_fun)
+    exact = None if exact_block_fun is None else (exact_block_fun, float(exact_step))
     f = counter.fun(x)
     total_iterations = 0
     stages: list[dict] = []
@@ -166,7 +192,7 @@ def fd_bfgs(
     message = "no step sizes"
     def grad_at(x: np.ndarray, h: float) -> np.ndarray:
         if gradient is None:
-            return fd_gradient(counter, x, h, block_size)
+            return fd_gradient(counter, x, h, block_size, exact)
         counter.count += 1
         return np.asarray(gradient(x), dtype=np.float64)
 

@@ -45,6 +45,7 @@ RECOMMENDED_SETTINGS: dict[str, Any] = {
 RECOMMENDED_WITH_VOLUMES: dict[str, Any] = {
     "similarity": "drr",
     "drr_point_px": 1.5,
+    "drr_final_pixel_mm": 0.25,
     "penalty_stages": "last",
     "penalty_tolerance_mm": 0.3,
     "penalty_relative": True,
@@ -159,8 +160,18 @@ class RegistrationOptions:
         ``"drr"`` mode: working pixel size at the bones (mm); frames are binned by the
         integer factor that comes closest (never below 1).
     drr_coarse_pixel_mm : float
-        Working pixel size while the finite-difference step is >= 1 mm (a coarse pyramid
-        level with a coarser point grid; 0: the same level throughout).
+        Working pixel size while the finite-difference step is >= ``drr_coarse_step_mm``
+        (a coarse pyramid level with a coarser point grid; 0: the same level throughout).
+    drr_coarse_step_mm : float
+        Finite-difference steps of at least this (mm) use the coarse level, smaller ones
+        the fine level (``drr_pixel_mm``).
+    drr_final_pixel_mm : float
+        Working pixel size of the final level, used by the finite-difference steps of at
+        most ``drr_final_step_mm`` (0: no final level, the fine level serves them).
+    drr_final_step_mm : float
+        Steps of at most this (mm) run on the final level. The coarse-step and final-level
+        settings serve the finite-difference solver (``optimizer = "fd"``); the analytic
+        solver keeps its coarse level for steps >= 1 mm and the fine level after.
     drr_sigma : float
         Gaussian blur of the DRRs and of the frame at the working level, px.
     drr_point_px : float
@@ -231,6 +242,9 @@ class RegistrationOptions:
     pathlength_shell_mm: float = 0.0
     drr_pixel_mm: float = 0.5
     drr_coarse_pixel_mm: float = 1.0
+    drr_coarse_step_mm: float = 1.0
+    drr_final_pixel_mm: float = 0.0
+    drr_final_step_mm: float = 0.25
     drr_sigma: float = 1.0
     drr_point_px: float = 1.0
     drr_measure: str = "gradient"
@@ -274,6 +288,11 @@ class RegistrationOptions:
             )
         if not self.drr_pixel_mm > 0 or self.drr_coarse_pixel_mm < 0 or self.drr_sigma < 0:
             raise InputError("[registration] drr_pixel_mm: must be > 0 (coarse and sigma >= 0)")
+        if not self.drr_coarse_step_mm > 0:
+            raise InputError("[registration] drr_coarse_step_mm: must be > 0")
+        if self.drr_final_pixel_mm < 0 or not self.drr_final_step_mm > 0:
+            raise InputError("[registration] drr_final_pixel_mm, drr_final_step_mm: must be "
+                             ">= 0 and > 0")
         if not self.drr_point_px > 0:
             raise InputError("[registration] drr_point_px: must be > 0")
         if self.drr_margin_mm < 0 or self.drr_taper_mm < 0:

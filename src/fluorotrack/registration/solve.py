@@ -239,16 +239,26 @@ class FrameRegistrar:
         width = max(c.width for c in self.cameras.values())
         return scaled_length(PAPER_MIN_CONTOUR_PX, width)
 
+    def _drr_level(self, step: float) -> str:
+        """Return the ``drr`` level a finite-difference step runs on: coarse, fine or final."""
+        opt = self.options
+        if step >= opt.drr_coarse_step_mm and opt.drr_coarse_pixel_mm > 0:
+            return "coarse"
+        if opt.drr_final_pixel_mm > 0 and step <= opt.drr_final_step_mm:
+            return "final"
+        return "fine"
+
     def similarity(
         self, prepared: PreparedFrame, initial: list[np.ndarray], *, blur_px: float = 0.0,
-        coarse: bool = False, context: bool = True,
+        coarse: bool = False, context: bool = True, final: bool = False,
     ) -> EdgeSimilarity | PathLengthSimilarity | DrrSimilarity | SumSimilarity:
         """Return the similarity term for this frame, its ROIs fixed by the initial poses.
 
         ``blur_px > 0`` blurs ``F`` by that Gaussian sigma (the pyramid's stages; in the
         ``"pathlength"`` mode it widens the blur of the path-length image); ``coarse``
-        picks the ``"drr"`` mode's coarse level; ``context=False`` builds the ``"drr"``
-        similarity without rendering (for :class:`~.drr_gradient.DrrTerm`).
+        picks the ``"drr"`` mode's coarse level, ``final`` its final level;
+        ``context=False`` builds the ``"drr"`` similarity without rendering (for
+        :class:`~.drr_gradient.DrrTerm`).
         """
         opt = self.options
         if opt.similarity == "drr":
@@ -256,7 +266,7 @@ class FrameRegistrar:
                 raise InputError("prepared frame: no frames for the drr similarity")
             drr = self.drr.similarity(prepared.frames, prepared.full_scale, initial,
                                       coarse=coarse, fields=prepared.fields,
-                                      context=context)
+                                      context=context, final=final)
             if opt.drr_edge_weight <= 0:
                 return drr
             edges = EdgeSimilarity(
@@ -390,7 +400,7 @@ class FrameRegistrar:
         tf0 = problem.tf0
         px_per_mm = self._px_per_mm(problem.centres) if opt.pyramid else 0.0
         drr = opt.similarity == "drr"
-        coarse_sim: list[Any] = []
+        level_sims: dict[str, Any] = {}
         schedule = list(opt.steps) + [opt.steps[-1]] * (opt.drr_context_rounds - 1 if drr else 0)
         x, stages, its, evals = problem.x0, [], 0, 1
         res = None
@@ -398,23 +408,27 @@ class FrameRegistrar:
             last = k >= len(opt.steps) - 1
             problem.penalised = problem.use_pen and (opt.penalty_stages == "all" or last)
             blur = opt.pyramid_scale * h * px_per_mm if opt.pyramid else 0.0
-            if drr and h >= 1.0 and opt.drr_coarse_pixel_mm > 0:
-                if not coarse_sim:
-                    coarse_sim.append(self.similarity(prepared, tf0, coarse=True))
-                problem.current = coarse_sim[0]
+            level = self._drr_level(h) if drr else ""
+            if level in ("coarse", "final"):
+                if level not in level_sims:
+                    level_sims[level] = self.similarity(prepared, tf0, coarse=level == "coarse",
+                                                        final=level == "final")
+                problem.current = level_sims[level]
             elif blur > 0:
                 problem.current = self.similarity(prepared, tf0, blur_px=blur)
             else:
                 problem.current = sim
             if drr:
                 problem.current.set_context(problem.poses_of(x))
-            res = fd_bfgs(
-                problem.fd_objective, x, steps=(h,), block_fun=problem.block_objective,
+            res = fd_bfgs(  # the penalty differentiated with its own small step (optimizer)
+                problem.fd_objective, x, steps=(h,), block_fun=problem.image_block_objective,
                 block_size=6, max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
                 max_step=opt.max_step,
+                exact_block_fun=problem.block_penalty if problem.penalised else None,
             )
             x, its, evals = res.x, its + res.iterations, evals + res.evaluations
-            stages += [{**st, "blur_px": blur, "penalty": problem.penalised}
+            tag = {"drr_level": level} if drr else {}
+            stages += [{**st, "blur_px": blur, "penalty": problem.penalised, **tag}
                        for st in res.stages]
         res.x, res.iterations, res.evaluations, res.stages = x, its, evals, stages
         return res
