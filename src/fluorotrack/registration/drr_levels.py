@@ -55,6 +55,20 @@ def full_scale(image: np.ndarray) -> float:
     return float(np.nanmax(image)) if image.size else 1.0
 
 
+def drr_level(options: Any, step: float) -> str:
+    """Return the level a finite-difference step runs on: ``coarse``, ``fine`` or ``final``.
+
+    Steps of at least ``drr_coarse_step_mm`` run on the coarse level (when
+    ``drr_coarse_pixel_mm > 0``), steps of at most ``drr_final_step_mm`` on the final level
+    (when ``drr_final_pixel_mm > 0``), the others on the fine level.
+    """
+    if step >= options.drr_coarse_step_mm and options.drr_coarse_pixel_mm > 0:
+        return "coarse"
+    if options.drr_final_pixel_mm > 0 and step <= options.drr_final_step_mm:
+        return "final"
+    return "fine"
+
+
 class DrrLevels:
     """Builds the ``drr`` similarity of a frame at the level a step size asks for.
 

@@ -57,7 +57,7 @@ from fluorotrack.models.volume import Volume
 from fluorotrack.registration.bone_status import bone_status
 from fluorotrack.registration.contours import offset_bone
 from fluorotrack.registration.drr_gradient import DrrTerm
-from fluorotrack.registration.drr_levels import DrrLevels, full_scale
+from fluorotrack.registration.drr_levels import DrrLevels, drr_level, full_scale
 from fluorotrack.registration.drr_similarity import DrrSimilarity, SumSimilarity
 from fluorotrack.registration.frame_problem import FrameProblem
 from fluorotrack.registration.objective import FrameObjective
@@ -239,15 +239,6 @@ class FrameRegistrar:
         width = max(c.width for c in self.cameras.values())
         return scaled_length(PAPER_MIN_CONTOUR_PX, width)
 
-    def _drr_level(self, step: float) -> str:
-        """Return the ``drr`` level a finite-difference step runs on: coarse, fine or final."""
-        opt = self.options
-        if step >= opt.drr_coarse_step_mm and opt.drr_coarse_pixel_mm > 0:
-            return "coarse"
-        if opt.drr_final_pixel_mm > 0 and step <= opt.drr_final_step_mm:
-            return "final"
-        return "fine"
-
     def similarity(
         self, prepared: PreparedFrame, initial: list[np.ndarray], *, blur_px: float = 0.0,
         coarse: bool = False, context: bool = True, final: bool = False,
@@ -408,7 +399,7 @@ class FrameRegistrar:
             last = k >= len(opt.steps) - 1
             problem.penalised = problem.use_pen and (opt.penalty_stages == "all" or last)
             blur = opt.pyramid_scale * h * px_per_mm if opt.pyramid else 0.0
-            level = self._drr_level(h) if drr else ""
+            level = drr_level(opt, h) if drr else ""
             if level in ("coarse", "final"):
                 if level not in level_sims:
                     level_sims[level] = self.similarity(prepared, tf0, coarse=level == "coarse",
