@@ -247,9 +247,8 @@ class FrameRegistrar:
 
         ``blur_px > 0`` blurs ``F`` by that Gaussian sigma (the pyramid's stages; in the
         ``"pathlength"`` mode it widens the blur of the path-length image); ``coarse``
-        picks the ``"drr"`` mode's coarse level, ``final`` its final level;
-        ``context=False`` builds the ``"drr"`` similarity without rendering (for
-        :class:`~.drr_gradient.DrrTerm`).
+        and ``final`` pick the ``"drr"`` mode's coarse and final levels; ``context=False``
+        builds the ``"drr"`` similarity without rendering (for ``DrrTerm``).
         """
         opt = self.options
         if opt.similarity == "drr":
@@ -391,7 +390,7 @@ class FrameRegistrar:
         tf0 = problem.tf0
         px_per_mm = self._px_per_mm(problem.centres) if opt.pyramid else 0.0
         drr = opt.similarity == "drr"
-        level_sims: dict[str, Any] = {}
+        sims: dict[str, Any] = {}  # the coarse and final levels, built when first used
         schedule = list(opt.steps) + [opt.steps[-1]] * (opt.drr_context_rounds - 1 if drr else 0)
         x, stages, its, evals = problem.x0, [], 0, 1
         res = None
@@ -401,10 +400,10 @@ class FrameRegistrar:
             blur = opt.pyramid_scale * h * px_per_mm if opt.pyramid else 0.0
             level = drr_level(opt, h) if drr else ""
             if level in ("coarse", "final"):
-                if level not in level_sims:
-                    level_sims[level] = self.similarity(prepared, tf0, coarse=level == "coarse",
-                                                        final=level == "final")
-                problem.current = level_sims[level]
+                if level not in sims:
+                    sims[level] = self.similarity(prepared, tf0, coarse=level == "coarse",
+                                                  final=level == "final")
+                problem.current = sims[level]
             elif blur > 0:
                 problem.current = self.similarity(prepared, tf0, blur_px=blur)
             else:
@@ -414,13 +413,11 @@ class FrameRegistrar:
             res = fd_bfgs(  # the penalty differentiated with its own small step (optimizer)
                 problem.fd_objective, x, steps=(h,), block_fun=problem.image_block_objective,
                 block_size=6, max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
-                max_step=opt.max_step,
-                exact_block_fun=problem.block_penalty if problem.penalised else None,
+                max_step=opt.max_step, exact_block_fun=problem.block_penalty,
             )
             x, its, evals = res.x, its + res.iterations, evals + res.evaluations
-            tag = {"drr_level": level} if drr else {}
-            stages += [{**st, "blur_px": blur, "penalty": problem.penalised, **tag}
-                       for st in res.stages]
+            stages += [{**st, "blur_px": blur, "penalty": problem.penalised,
+                        **({"drr_level": level} if drr else {})} for st in res.stages]
         res.x, res.iterations, res.evaluations, res.stages = x, its, evals, stages
         return res
 
