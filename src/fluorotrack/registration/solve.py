@@ -410,11 +410,11 @@ class FrameRegistrar:
                 problem.current = sim
             if drr:
                 problem.current.set_context(problem.poses_of(x))
-            res = fd_bfgs(  # the penalty differentiated with its own small step (optimizer)
-                problem.fd_objective, x, steps=(h,), block_fun=problem.image_block_objective,
+            exact = drr  # drr: the penalty with its own small step (optimizer; measured on drr)
+            res = fd_bfgs(problem.fd_objective, x, steps=(h,), block_fun=(
+                problem.image_block_objective if exact else problem.block_objective),
                 block_size=6, max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
-                max_step=opt.max_step, exact_block_fun=problem.block_penalty,
-            )
+                max_step=opt.max_step, exact_block_fun=problem.block_penalty if exact else None)
             x, its, evals = res.x, its + res.iterations, evals + res.evaluations
             stages += [{**st, "blur_px": blur, "penalty": problem.penalised,
                         **({"drr_level": level} if drr else {})} for st in res.stages]
