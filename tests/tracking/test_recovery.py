@@ -50,7 +50,7 @@ def test_hypotheses_previous_velocity_neighbours_and_duplicates():
 
 def test_recovery_option_is_checked():
     assert TrackingOptions.from_mapping({"recovery": "failed"}).recovery == "failed"
-    assert TrackingOptions().to_dict()["recovery"] == "flagged"
+    assert TrackingOptions().to_dict()["recovery"] == "failed"  # the default since the demo timing
     with pytest.raises(InputError, match="recovery"):
         TrackingOptions.from_mapping({"recovery": "sometimes"})
 
@@ -89,7 +89,8 @@ def test_a_diverged_frame_is_flagged_and_recovered(trial_factory, tmp_path):
     registrar = _DivergingRegistrar(registrar_from_trial(trial, options), frames=(5,))
     # one registration per frame (the template predictor registers twice)
     tracker = Tracker(trial, registrar=registrar,
-                      options=TrackingOptions.from_mapping({"predictor": "velocity"}))
+                      options=TrackingOptions.from_mapping({"predictor": "velocity",
+                                                               "recovery": "flagged"}))
     summary = tracker.run(tmp_path, frame_order(0, 8))
     recs = {r["frame"]: r for r in _records(tmp_path)}
     rec = recs[5]["recovery"]["E"]

@@ -55,7 +55,7 @@ class TrackingOptions:
     n_landmarks: int = 8
     template: TemplateOptions = field(default_factory=TemplateOptions)
     status: StatusRules = field(default_factory=StatusRules)
-    recovery: str = "flagged"
+    recovery: str = "failed"
 
     def __post_init__(self) -> None:
         if self.recovery not in RECOVERY_MODES:
