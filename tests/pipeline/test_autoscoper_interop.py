@@ -117,6 +117,11 @@ def test_import_writes_a_trial_in_autoscoper_volume_coordinates(sample, tmp_path
     from fluorotrack.pipeline.register import RegisterOptions, register_settings
 
     assert register_settings(result.trial, RegisterOptions())[2].penalty_relative is False
+    # nor a rest arrangement: init searches each bone alone
+    from fluorotrack.pipeline.initialize import init_options
+
+    assert trial.options["init"] == {"arrangement": "separate"}
+    assert init_options(trial).arrangement == "separate"
 
 
 def test_import_options_threshold_and_names(sample, tmp_path):

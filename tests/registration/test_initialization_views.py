@@ -6,48 +6,56 @@ import cv2
 import numpy as np
 
 from fluorotrack.geometry.transforms import params_to_transform
-from fluorotrack.initialization.coarse import body_mask, coarse_view, field_of_view
+from fluorotrack.imaging.field import exposed_field
+from fluorotrack.initialization.coarse import body_mask, coarse_field, coarse_view
 from fluorotrack.initialization.drr_choice import choose_with_drr, finalists
 from fluorotrack.initialization.search import BoneGroup, Candidate
 from fluorotrack.registration.solve import FrameRegistrar, RegistrationOptions
 
 
 def _intensifier_frame(size=200, radius=90, seed=0):
-    """Attenuation image (bone bright): black surround of a circular field -> brightest."""
+    """A raw 8-bit frame (bone dark) in an intensifier's circle with a black surround.
+
+    Returns the frame, its attenuation image (negated: bone bright, the surround the
+    brightest) and the surround's pixels.
+    """
     rng = np.random.default_rng(seed)
-    image = 40.0 + rng.normal(0, 1.0, (size, size))
-    cv2.circle(image, (size // 2 + 10, size // 2 - 10), 25, 120.0, -1)  # a bone-bright blob
+    raw = 200.0 + rng.normal(0, 1.0, (size, size))
+    cv2.circle(raw, (size // 2 + 10, size // 2 - 10), 25, 120.0, -1)  # a bone, darker
     yy, xx = np.mgrid[:size, :size]
     outside = (xx - size / 2) ** 2 + (yy - size / 2) ** 2 > radius ** 2
-    image[outside] = 255.0
-    return image.astype(np.float32), outside
+    raw[outside] = 0.0
+    raw = np.clip(raw, 0, 255).astype(np.uint8)
+    return raw, (255.0 - raw).astype(np.float32), outside
 
 
-def test_field_of_view_is_the_intensifier_circle_and_absent_without_a_surround():
-    image, outside = _intensifier_frame()
-    field = field_of_view(image)
-    assert field is not None
-    assert np.mean(field.astype(bool) == ~outside) > 0.999
-    plain = image.copy()
-    plain[outside] = 40.0  # no dark surround: nothing to mask
-    assert field_of_view(plain) is None
-    # a bright structure touching one border (a spine leaving the view) is no surround
-    column = plain.copy()
-    column[:, 90:110] = 255.0
-    assert field_of_view(column) is None
+def test_coarse_field_is_the_exposed_field_reduced_and_absent_without_a_surround():
+    raw, _, outside = _intensifier_frame()
+    full = exposed_field(raw)
+    assert full is not None and not full[outside].any()
+    small = coarse_field(full, (50, 50))
+    assert small is not None and small.shape == (50, 50)
+    # a coarse pixel counts as inside only when all of it is inside
+    reduced = cv2.resize(full.astype(np.float32), (50, 50), interpolation=cv2.INTER_AREA)
+    assert np.array_equal(small.astype(bool), reduced >= 0.999)
+    assert coarse_field(None, (50, 50)) is None
 
 
 def test_coarse_view_ignores_the_rim_of_the_field(cameras):
     cam = next(iter(cameras.values()))
-    image, outside = _intensifier_frame(size=cam.width)
-    view = coarse_view("c", cam, image, 1.0, sigma=1.0, mask_erode_px=-1)
+    raw, image, outside = _intensifier_frame(size=cam.width)
+    field = exposed_field(raw)
+    view = coarse_view("c", cam, image, 1.0, sigma=1.0, mask_erode_px=-1, field=field)
     magnitude = np.hypot(view.gx, view.gy)
     yy, xx = np.mgrid[:cam.height, :cam.width]
     r = np.hypot(xx - cam.width / 2, yy - cam.height / 2)
     assert magnitude[(r > 86) & (r < 100)].max() == 0.0  # the rim: no gradient
     assert magnitude[(r > 10) & (r < 60)].max() > 10.0   # the blob's edge is kept
+    # without the field the rim is the strongest edge of the view
+    plain = coarse_view("c", cam, image, 1.0, sigma=1.0, mask_erode_px=-1)
+    assert np.hypot(plain.gx, plain.gy)[(r > 86) & (r < 100)].max() > 100.0
     # the subject's mask is computed inside the field only (the surround is no subject)
-    mask = body_mask(image, 0, inside=field_of_view(image))
+    mask = body_mask(image, 0, inside=coarse_field(field, (cam.width, cam.height)))
     assert mask is None or mask[outside].max() == 0.0
 
 

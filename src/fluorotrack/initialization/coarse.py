@@ -19,9 +19,11 @@ import cv2
 import numpy as np
 
 from fluorotrack.geometry.camera import Camera
+from fluorotrack.imaging.field import exposed_field
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.registration import _kernels
 from fluorotrack.registration.contours import Roi, project
+from fluorotrack.registration.drr_levels import full_scale
 
 
 def scaled_projection(P: np.ndarray, fx: float, fy: float) -> np.ndarray:
@@ -78,35 +80,27 @@ class CoarseView:
         return self.gx.shape  # type: ignore[return-value]
 
 
-def field_of_view(image: np.ndarray, *, tolerance: float = 0.03, min_fraction: float = 0.02
-                  ) -> np.ndarray | None:
-    """Return the image intensifier's field of view where the frame shows a dark surround.
+def coarse_field(field: np.ndarray | None, size: tuple[int, int]) -> np.ndarray | None:
+    """Reduce a full-size exposed field (:func:`~fluorotrack.imaging.field.exposed_field`).
 
-    An image intensifier's circular field is black outside (no X-rays reach it): in an
-    attenuation image (bone bright) that is the brightest, flat region of the frame. It is
-    taken to be present when the pixels within ``tolerance`` of the brightest value that are
-    connected to the image's corners cover 3 or 4 of the corners and at least
-    ``min_fraction`` of the image; the field is everything else. Without the mask the
-    circle's rim is the strongest edge of the view and outscores every bone.
+    Parameters
+    ----------
+    field : (H, W) bool array or None
+        True inside the image intensifier's field; None: the frame has no dark surround.
+    size : (w, h)
+        The coarse image's size.
 
     Returns
     -------
     (h, w) uint8 ndarray or None
-        1 inside the field.
+        1 where the coarse pixel lies wholly inside the field (area average of 1).
     """
-    lo, hi = float(image.min()), float(image.max())
-    if hi <= lo:
+    if field is None:
         return None
-    bright = (image >= hi - tolerance * (hi - lo)).astype(np.uint8)
-    _, labels = cv2.connectedComponents(bright, connectivity=8)
-    corners = [int(labels[y, x]) for y in (0, -1) for x in (0, -1)]
-    corner_labels = sorted({k for k in corners if k > 0})
-    if sum(k > 0 for k in corners) < 3:
-        return None
-    outside = np.isin(labels, corner_labels)
-    if float(outside.mean()) < min_fraction:
-        return None
-    return (~outside).astype(np.uint8)
+    mask = np.asarray(field, dtype=np.float32)
+    if mask.shape[::-1] != tuple(size):
+        mask = cv2.resize(mask, size, interpolation=cv2.INTER_AREA)
+    return (mask >= 0.999).astype(np.uint8)
 
 
 def body_mask(image: np.ndarray, erode_px: int, min_area_px: float = 0.0,
@@ -118,7 +112,7 @@ def body_mask(image: np.ndarray, erode_px: int, min_area_px: float = 0.0,
     subject is then what Otsu's threshold puts above the air, eroded by ``erode_px`` so
     that the strong skin-to-air edge does not count as a bone edge. A subject smaller than
     ``min_area_px`` is taken to be the bones alone (no soft tissue around them): None.
-    ``inside`` (1 = in the field of view, :func:`field_of_view`) restricts all of this to
+    ``inside`` (1 = in the exposed field, :func:`coarse_field`) restricts all of this to
     the field; the subject mask is 0 outside it.
     """
     field = np.ones(image.shape, bool) if inside is None else inside.astype(bool)
@@ -140,8 +134,8 @@ def body_mask(image: np.ndarray, erode_px: int, min_area_px: float = 0.0,
 
 
 def coarse_view(name: str, camera: Camera, attenuation: np.ndarray, factor: float, *,
-                sigma: float = 1.0, mask_erode_px: int = 0, mask_min_area_px: float = 0.0
-                ) -> CoarseView:
+                sigma: float = 1.0, mask_erode_px: int = 0, mask_min_area_px: float = 0.0,
+                field: np.ndarray | None = None) -> CoarseView:
     """Reduce one camera's attenuation image ``factor`` times (area average) and differentiate.
 
     Parameters
@@ -161,21 +155,23 @@ def coarse_view(name: str, camera: Camera, attenuation: np.ndarray, factor: floa
         mask are set to 0. Negative: no mask.
     mask_min_area_px : float, optional
         Smallest subject (coarse px) the mask is used for (:func:`body_mask`).
+    field : (H, W) bool array, optional
+        The full-size frame's exposed field (:func:`~fluorotrack.imaging.field.exposed_field`
+        of the trapezoid-corrected raw frame); None: no image intensifier's surround.
 
     Returns
     -------
     CoarseView
-        Where the frame shows an image intensifier's dark surround (:func:`field_of_view`),
-        the gradients outside the field and within ``3 + 2 sigma`` px of its rim are 0
-        whatever ``mask_erode_px`` says.
+        Where ``field`` is given, the gradients outside the field and within
+        ``3 + 2 sigma`` px of its rim are 0 whatever ``mask_erode_px`` says.
     """
     image = np.asarray(attenuation, dtype=np.float32)
     h, w = image.shape
     factor = max(float(factor), 1.0)
     size = (max(int(round(w / factor)), 16), max(int(round(h / factor)), 16))
     small = cv2.resize(image, size, interpolation=cv2.INTER_AREA) if factor > 1 else image
-    field = field_of_view(small)
-    if field is not None:
+    field = coarse_field(field, size)
+    if field is not None and field.any():
         small = np.where(field > 0, small, np.float32(np.median(small[field > 0])))
     if sigma > 0:
         small = cv2.GaussianBlur(small, (0, 0), sigmaX=sigma, sigmaY=sigma)
@@ -368,7 +364,12 @@ def coarse_views(registrar: object, images: Mapping[str, np.ndarray], cameras: M
     for c, cam in cameras.items():
         factor = mm_per_px * px_per_mm(cam, np.asarray(centre, dtype=np.float64))
         att = registrar.attenuation_image(c, images[c])  # type: ignore[attr-defined]
+        # the registration's own check and trapezoid correction of the raw frame, whose
+        # intensifier surround exposed_field finds as the drr registration does
+        raw = registrar._checked(c, images[c])  # type: ignore[attr-defined]
+        field = exposed_field(raw, full_scale=full_scale(images[c]))
         erode = int(round(mask_mm / mm_per_px)) if mask_mm >= 0 else -1
         area = 2.0 * np.pi * (group_radius_mm / mm_per_px) ** 2
-        out[c] = coarse_view(c, cam, att, factor, mask_erode_px=erode, mask_min_area_px=area)
+        out[c] = coarse_view(c, cam, att, factor, mask_erode_px=erode, mask_min_area_px=area,
+                             field=field)
     return out

@@ -413,6 +413,9 @@ def import_autoscoper(
         # chance (radius and ulna of the wrist sample by 7.4 mm), not as a CT's segmentation
         # left them, so no overlap may be forgiven there (penalty_relative)
         "registration": {"penalty_relative": False},
+        # nor is their arrangement at the identity a rest arrangement: the search of
+        # `fluorotrack init` looks for each bone alone (docs/initialization.md)
+        "init": {"arrangement": "separate"},
     }
     tracked = _tracked_poses(config, cfg, bones, spec_bones, out)
     trial_path = write_trial(out, spec)
