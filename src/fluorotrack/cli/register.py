@@ -29,6 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "for every frame)",
     )  # fmt: skip
     parser.add_argument(
+        "--picks", type=Path, default=None, metavar="PICKS.csv",
+        help="landmarks picked on the meshes and in two or more views (fluorotrack-picks/1, "
+        "3 or more per bone and frame): those bones start, in those frames, from the rigid "
+        "fit of the triangulated landmarks; the other bones from --initial or the trial",
+    )  # fmt: skip
+    parser.add_argument(
         "--similarity", choices=("paper", "gaussian", "gradient", "pathlength", "drr"),
         default=None,
         help="similarity mode with its own defaults (default: the trial's [registration] "
@@ -54,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     """Register the chosen frames and write poses.csv and frames.jsonl."""
     from fluorotrack.pipeline.register import RegisterOptions, register_trial
 
-    options = RegisterOptions(frames=args.frames, initial=args.initial,
+    options = RegisterOptions(frames=args.frames, initial=args.initial, picks=args.picks,
                               similarity=args.similarity, use_penalty=not args.no_penalty,
                               optimizer=args.optimizer, overwrite=args.overwrite)
     run_ = register_trial(args.trial, args.output, options, reporter=ConsoleReporter())

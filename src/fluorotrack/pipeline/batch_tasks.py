@@ -98,7 +98,7 @@ def _finished_chunk(item: BatchItem, folder: Path, options: Any) -> dict[str, An
     except (OSError, ValueError):
         return None
     trial, frames, reg_options = register_settings(item.trial, options)
-    initial = initial_poses(trial, frames, options.initial)
+    initial = initial_poses(trial, frames, options.initial, picks=options.picks)
     fingerprint = register_fingerprint(trial, frames, reg_options, initial)
     if fingerprint_changes(owner.get("fingerprint") or {}, fingerprint):
         return None

@@ -25,6 +25,10 @@ class RegisterOptions:
     initial : Path or None
         A poses.csv with one row per frame and bone; None: the trial's ``initial_pose`` for
         every frame.
+    picks : Path or None
+        A picks.csv (``fluorotrack-picks/1``): the bones it has landmarks for start, in its
+        frames, from the rigid fit of their triangulated landmarks
+        (:func:`fluorotrack.pipeline.initialize.picked_poses`), before ``initial``.
     similarity : str or None
         ``paper``, ``gaussian``, ``gradient``, ``pathlength`` or ``drr``; None: the trial's
         ``[registration]`` table, else the recommended settings.
@@ -40,6 +44,7 @@ class RegisterOptions:
 
     frames: str | None = None
     initial: Path | None = None
+    picks: Path | None = None
     similarity: str | None = None
     use_penalty: bool = True
     optimizer: str | None = None
@@ -47,6 +52,7 @@ class RegisterOptions:
 
 
 def initial_poses(trial: Any, frames: list[int], path: Path | None, *,
+                  picks: Path | None = None,
                   reporter: Reporter = SILENT) -> dict[int, dict[str, np.ndarray]]:
     """Return the initial pose of every bone in every chosen frame.
 
@@ -57,10 +63,13 @@ def initial_poses(trial: Any, frames: list[int], path: Path | None, *,
     frames : list of int
         Chosen frames.
     path : Path or None
-        A poses.csv with one row per frame and bone, or None for the trial's
-        ``initial_pose`` (the same for every frame); a bone without one is found in each
-        frame by the search of ``fluorotrack init``
+        A poses.csv with one row per frame and bone (every bone the picks do not place),
+        or None for the trial's ``initial_pose`` (the same for every frame); a bone without
+        one is found in each frame by the search of ``fluorotrack init``
         (:func:`fluorotrack.pipeline.initialize.missing_initial_poses`).
+    picks : Path or None
+        A picks.csv: the poses of its bones in its frames come from their landmarks
+        (:func:`fluorotrack.pipeline.initialize.picked_poses`) and take precedence.
     reporter : Reporter
         Told when the search runs.
 
@@ -69,29 +78,35 @@ def initial_poses(trial: Any, frames: list[int], path: Path | None, *,
     dict of int to dict of str to (4, 4) array
     """
     bones = list(trial.bones)
-    if path is None:
-        missing = [b for b in bones if trial.bones[b].initial_pose is None]
-        if missing:
-            from fluorotrack.pipeline.initialize import missing_initial_poses
+    known: dict[int, dict[str, np.ndarray]] = {f: {} for f in frames}
+    if picks is not None:
+        from fluorotrack.pipeline.initialize import picked_poses
 
-            reporter.message(f"bone(s) {', '.join(missing)} have no initial_pose: searching "
-                             "for them in every frame (fluorotrack init; "
-                             "docs/initialization.md)")
-            return missing_initial_poses(trial, frames)
-        return {f: {b: trial.bones[b].initial_pose for b in bones} for f in frames}
-    from fluorotrack.io.poses import poses_by_bone, read_poses_csv
+        picked = picked_poses(trial, picks)
+        for f in frames:
+            known[f].update(picked.get(f, {}))
+    if path is not None:
+        from fluorotrack.io.poses import poses_by_bone, read_poses_csv
 
-    by_bone = poses_by_bone(read_poses_csv(path))
-    out: dict[int, dict[str, np.ndarray]] = {}
-    for f in frames:
-        per: dict[str, np.ndarray] = {}
-        for b in bones:
-            tf = by_bone.get(b, {}).get(f)
-            if tf is None:
-                raise InputError(f"{path}: no pose for bone {b} in frame {f}")
-            per[b] = tf
-        out[f] = per
-    return out
+        by_bone = poses_by_bone(read_poses_csv(path))
+        for f in frames:
+            for b in bones:
+                tf = known[f].get(b, by_bone.get(b, {}).get(f))
+                if tf is None:
+                    raise InputError(f"{path}: no pose for bone {b} in frame {f}")
+                known[f][b] = tf
+        return known
+    missing = sorted({b for f in frames for b in bones
+                      if b not in known[f] and trial.bones[b].initial_pose is None})
+    if missing:
+        from fluorotrack.pipeline.initialize import missing_initial_poses
+
+        reporter.message(f"bone(s) {', '.join(missing)} have no initial_pose: searching "
+                         "for them in every frame (fluorotrack init; "
+                         "docs/initialization.md)")
+        return missing_initial_poses(trial, frames, known)
+    return {f: {b: known[f].get(b, trial.bones[b].initial_pose) for b in bones}
+            for f in frames}
 
 
 @dataclass
@@ -229,7 +244,8 @@ def register_trial(
 
     options = options or RegisterOptions()
     trial, frames, reg_options = register_settings(trial_path, options)
-    initial = initial_poses(trial, frames, options.initial, reporter=reporter)
+    initial = initial_poses(trial, frames, options.initial, picks=options.picks,
+                            reporter=reporter)
     registrar = registrar_from_trial(trial, reg_options)
     out = Path(out_dir)
     run = RegisterRun(trial.path, out, out / "poses.csv", out / "frames.jsonl",
