@@ -10,7 +10,9 @@ from fluorotrack.io.meshes import write_mesh
 from fluorotrack.io.picks import Pick, write_picks_csv
 from fluorotrack.io.poses import PoseRow, read_poses_csv, write_poses_csv
 from fluorotrack.io.trial import load_trial, write_trial
+from fluorotrack.pipeline.initialize import default_registrar
 from fluorotrack.pipeline.register import initial_poses
+from fluorotrack.registration.axis_scan import about_axis, long_axis, scan_long_axis
 
 
 def _error_mm(tf, truth, centre):
@@ -86,3 +88,21 @@ def test_register_picks_of_an_unknown_bone_is_a_one_line_error(moved_trial, lump
     errors = [x for x in capsys.readouterr().err.splitlines() if "error" in x]
     assert rc == 2 and len(errors) == 1
     assert "picks.csv: bone(s) ulna are not in" in errors[0]
+
+
+def test_axis_scan_turns_a_picked_bone_back_about_its_long_axis(moved_trial, lump):
+    root, truth, _ = moved_trial
+    trial = load_trial(root)
+    registrar = default_registrar(trial)
+    prepared = registrar.prepare(trial.read_frame(0), frame=0)
+    centre, axis = long_axis(lump.vertices)
+    assert abs(abs(axis @ np.linalg.svd(lump.vertices - centre)[2][0]) - 1) < 1e-9
+    start = about_axis(truth, centre, axis, 30.0, 4.0)
+    starts, chosen = scan_long_axis(registrar, prepared, {"lump": start}, ["lump"])
+    assert (chosen["lump"].roll_deg, chosen["lump"].shift_mm) == (-30.0, -4.0)
+    assert chosen["lump"].score > chosen["lump"].start_score
+    assert _error_mm(starts["lump"], truth, lump.centroid) < 1e-6
+    # a start that scores best is kept
+    kept, chosen = scan_long_axis(registrar, prepared, {"lump": truth}, ["lump"])
+    assert (chosen["lump"].roll_deg, chosen["lump"].shift_mm) == (0.0, 0.0)
+    assert np.array_equal(kept["lump"], truth)

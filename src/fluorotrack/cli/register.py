@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "fit of the triangulated landmarks; the other bones from --initial or the trial",
     )  # fmt: skip
     parser.add_argument(
+        "--no-axis-scan", action="store_true",
+        help="start picked bones from their picks as they are (default: each is first "
+        "scanned about and along its long axis at the coarse level, docs/registration.md)",
+    )  # fmt: skip
+    parser.add_argument(
         "--similarity", choices=("paper", "gaussian", "gradient", "pathlength", "drr"),
         default=None,
         help="similarity mode with its own defaults (default: the trial's [registration] "
@@ -61,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from fluorotrack.pipeline.register import RegisterOptions, register_trial
 
     options = RegisterOptions(frames=args.frames, initial=args.initial, picks=args.picks,
+                              axis_scan=not args.no_axis_scan,
                               similarity=args.similarity, use_penalty=not args.no_penalty,
                               optimizer=args.optimizer, overwrite=args.overwrite)
     run_ = register_trial(args.trial, args.output, options, reporter=ConsoleReporter())

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +29,10 @@ class RegisterOptions:
         A picks.csv (``fluorotrack-picks/1``): the bones it has landmarks for start, in its
         frames, from the rigid fit of their triangulated landmarks
         (:func:`fluorotrack.pipeline.initialize.picked_poses`), before ``initial``.
+    axis_scan : bool
+        Scan each picked bone about and along its long axis before registering it
+        (:func:`fluorotrack.registration.axis_scan.scan_long_axis`; recorded as
+        ``axis_scan`` in ``frames.jsonl``).
     similarity : str or None
         ``paper``, ``gaussian``, ``gradient``, ``pathlength`` or ``drr``; None: the trial's
         ``[registration]`` table, else the recommended settings.
@@ -45,6 +49,7 @@ class RegisterOptions:
     frames: str | None = None
     initial: Path | None = None
     picks: Path | None = None
+    axis_scan: bool = True
     similarity: str | None = None
     use_penalty: bool = True
     optimizer: str | None = None
@@ -177,19 +182,26 @@ def register_settings(trial_path: str | os.PathLike[str], options: RegisterOptio
 
 
 def register_fingerprint(trial: Any, frames: list[int], reg_options: Any,
-                         initial: dict[int, dict[str, np.ndarray]]) -> dict[str, Any]:
-    """Return the ``run.json`` fingerprint of registering ``frames`` from ``initial``."""
+                         initial: dict[int, dict[str, np.ndarray]],
+                         scan: Mapping[int, Sequence[str]] | None = None) -> dict[str, Any]:
+    """Return the ``run.json`` fingerprint of registering ``frames`` from ``initial``.
+
+    ``scan``: per frame the bones scanned about their long axis first (none: not listed).
+    """
     from fluorotrack.io._files import source_hash
     from fluorotrack.io.run_folder import trial_fingerprint
 
-    settings = {"frames": frames, "options": reg_options.to_dict(),
-                "initial": {f: initial[f] for f in frames}}
+    settings: dict[str, Any] = {"frames": frames, "options": reg_options.to_dict(),
+                                "initial": {f: initial[f] for f in frames}}
+    if scan:
+        settings["axis_scan"] = {f: list(b) for f, b in sorted(scan.items())}
     return trial_fingerprint(trial, settings,
                              code=source_hash("fluorotrack.registration.solve"))
 
 
 def register_frame(registrar: Any, trial: Any, frame: int,
-                   initial: Mapping[str, np.ndarray]) -> Any:
+                   initial: Mapping[str, np.ndarray], *, scan: Sequence[str] = (),
+                   scanned: dict[str, Any] | None = None) -> Any:
     """Register every bone of one frame of ``trial`` from ``initial``.
 
     The step of :func:`register_trial` for one frame, also the viewer's "register from
@@ -206,13 +218,25 @@ def register_frame(registrar: Any, trial: Any, frame: int,
         Frame index.
     initial : mapping of str to (4, 4) array
         Starting pose of every bone.
+    scan : sequence of str, optional
+        Bones whose start is first scanned about and along their long axis
+        (:func:`fluorotrack.registration.axis_scan.scan_long_axis`: hand-placed ones).
+    scanned : dict, optional
+        Receives, per scanned bone, what the scan chose (:class:`~.axis_scan.AxisScan`).
 
     Returns
     -------
     FrameResult
     """
     prepared = registrar.prepare(trial.read_frame(frame), frame=frame)
-    return registrar.register(prepared, dict(initial), frame=frame)
+    starts = dict(initial)
+    if scan:
+        from fluorotrack.registration.axis_scan import scan_long_axis
+
+        starts, chosen = scan_long_axis(registrar, prepared, starts, list(scan))
+        if scanned is not None:
+            scanned.update(chosen)
+    return registrar.register(prepared, starts, frame=frame)
 
 
 def register_trial(
@@ -246,11 +270,17 @@ def register_trial(
     trial, frames, reg_options = register_settings(trial_path, options)
     initial = initial_poses(trial, frames, options.initial, picks=options.picks,
                             reporter=reporter)
+    picked: dict[int, list[str]] = {}
+    if options.picks is not None and options.axis_scan:
+        from fluorotrack.pipeline.initialize import picked_poses
+
+        picked = {f: sorted(p) for f, p in picked_poses(trial, options.picks).items()
+                  if f in frames}
     registrar = registrar_from_trial(trial, reg_options)
     out = Path(out_dir)
     run = RegisterRun(trial.path, out, out / "poses.csv", out / "frames.jsonl",
                       options=reg_options, initial=initial)
-    fingerprint = register_fingerprint(trial, frames, reg_options, initial)
+    fingerprint = register_fingerprint(trial, frames, reg_options, initial, picked)
     reporter.message(f"registering {len(frames)} frame(s) of {trial.name}: "
                      f"{', '.join(trial.bones)}")
     with (
@@ -261,13 +291,17 @@ def register_trial(
         reporter.progress("register", len(frames)) as advance,
     ):
         for f in frames:
-            res = register_frame(registrar, trial, f, initial[f])
+            scanned: dict[str, Any] = {}
+            res = register_frame(registrar, trial, f, initial[f], scan=picked.get(f, ()),
+                                 scanned=scanned)
             rows.append(
                 PoseRow(f, b, res.poses[b], {"score": res.scores[b],
                                              "status": res.status_of(b)})
                 for b in res.poses
             )
-            jsonl.write(dumps_record(FrameRecord.from_result(res)))
+            extra = ({"axis_scan": {b: c.to_json() for b, c in scanned.items()}}
+                     if scanned else {})
+            jsonl.write(dumps_record(FrameRecord.from_result(res, **extra)))
             run.results.append(res)
             advance()
     return run
