@@ -234,13 +234,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--rotation-samples", type=int, default=4000,
                         help="InitOptions.rotation_samples (over the whole sphere; a 45 deg "
                         "cone keeps about 2.5 %%)")
+    parser.add_argument("--levels", type=float, nargs="+", default=None,
+                        help="start errors, mm and deg (default: 2 5 10 15 20)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the rates")
     parser.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes")
     parser.add_argument("--runs-json", type=Path, default=None,
                         help="write every bone-frame's errors here (JSON)")
     args = parser.parse_args(argv)
-    levels = LEVELS
+    levels = tuple(args.levels) if args.levels else LEVELS
     if args.smoke:
         paths, levels, n = [_trial("single-L1", 8, 1)], (20.0,), 1
         args.rotation_samples = 400

@@ -110,3 +110,69 @@ def test_floored_ncc_is_opencvs_on_texture_and_low_on_an_empty_window():
     sparse[45, 55] = template[5, 5]
     sparse[48, 60] = template[8, 10]
     assert floored_ncc(sparse, template)[40, 50] < 0.2
+
+
+def test_drr_screening_finds_the_true_placement_below_the_finalists(phantoms, cameras):
+    bone = phantoms.make_bone()
+    bones = {"lump": bone}
+    truth = params_to_transform(np.array([2.0, -1.0, 1.5, 0.1, -0.05, 0.08]), bone.centroid)
+    images = phantoms.render_images(cameras, bones, {"lump": truth}, seed=5)
+    registrar = FrameRegistrar(cameras, bones, options=RegistrationOptions(
+        similarity="drr", intensity="linear-dark", use_penalty=False))
+    group = BoneGroup(["lump"], [bone], [np.eye(4)])
+    near = params_to_transform(np.array([0.6, 0.4, -0.5, 0.01, 0.02, -0.01]),
+                               bone.centroid) @ truth
+    flipped = params_to_transform(np.array([0, 0, 0, np.pi, 0, 0]), bone.centroid) @ truth
+    moved = params_to_transform(np.array([25.0, 0, 0, 0, 0, 0]), bone.centroid) @ truth
+    ranked = [Candidate(flipped, 5.0, 1.0), Candidate(moved, 4.5, 1.0),
+              Candidate(near, 4.0, 1.0)]
+
+    def centre_error(tf):
+        return np.linalg.norm(group.centre_world(tf) - group.centre_world(truth))
+
+    # the path-length order alone refines the best-ranked wrong one
+    best, _ = choose_with_drr(registrar, images, group, ranked, count=1, step_mm=1.0,
+                              max_evaluations=20)
+    assert centre_error(best.tf_world_group) > 5.0
+    # scored once by drr first, the true placement is the one refined
+    best, refined = choose_with_drr(registrar, images, group, ranked, count=1, step_mm=1.0,
+                                    max_evaluations=20, screen=3)
+    assert len(refined) == 1 and centre_error(best.tf_world_group) < 1.5
+
+
+def test_local_orientations_come_closer_to_the_truth_than_the_sample(phantoms, cameras):
+    from fluorotrack.initialization.coarse import coarse_views
+    from fluorotrack.initialization.search import InitOptions, scan_orientations
+    from fluorotrack.registration.options import RECOMMENDED_SETTINGS
+
+    bone = phantoms.make_bone()
+    bones = {"lump": bone}
+    truth = params_to_transform(np.array([3.0, -2.0, 2.0, 0.05, -0.03, 0.04]), bone.centroid)
+    images = phantoms.render_images(cameras, bones, {"lump": truth}, seed=2)
+    images = {c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
+                         ).astype(np.uint16) for c, im in images.items()}
+    registrar = FrameRegistrar(cameras, bones,
+                               options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
+    group = BoneGroup(["lump"], [bone], [np.eye(4)])
+    # the only sampled orientation is 7 deg from the truth's
+    turn = params_to_transform(np.array([0, 0, 0, np.radians(7.0) / np.sqrt(2),
+                                         np.radians(7.0) / np.sqrt(2), 0]), bone.centroid)
+    reference = turn @ truth
+    reference[:3, 3] += 8.0  # and 14 mm off
+    views = coarse_views(registrar, images, cameras, group.centre_world(truth), 1.0,
+                         mask_mm=-1.0)
+
+    def angle(tf):
+        cos = (np.trace(tf[:3, :3].T @ truth[:3, :3]) - 1) / 2
+        return float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+
+    plain = scan_orientations(views, group, reference,
+                              InitOptions(orientation_deg=0.0, local_seeds=0))
+    assert abs(angle(plain[0].tf_world_group) - 7.0) < 1e-6
+    local = scan_orientations(views, group, reference,
+                              InitOptions(orientation_deg=0.0, local_seeds=1,
+                                          local_step_deg=4.0))
+    assert angle(local[0].tf_world_group) < 3.0
+    d = np.linalg.norm(group.centre_world(local[0].tf_world_group)
+                       - group.centre_world(truth))
+    assert d < 2.0

@@ -110,9 +110,14 @@ def finalists(ranked: Sequence[Candidate], group: BoneGroup, count: int) -> list
 
 def choose_with_drr(registrar: Any, images: Any, group: BoneGroup,
                     ranked: Sequence[Candidate], *, count: int, step_mm: float,
-                    max_evaluations: int, frame: int | None = None
+                    max_evaluations: int, frame: int | None = None, screen: int = 0
                     ) -> tuple[Candidate, list[Candidate]]:
     """Refine the ``count`` best distinct candidates with ``drr``; return the best and all.
+
+    With ``screen`` > ``count``, the ``screen`` best distinct candidates of ``ranked`` are
+    first scored once by ``drr`` and the ``count`` best of them refined: the path-length
+    order puts a column moved along the thorax above the truth's place as often as not
+    (spine4-static-real frame 0), ``drr`` does not.
 
     Parameters
     ----------
@@ -129,6 +134,8 @@ def choose_with_drr(registrar: Any, images: Any, group: BoneGroup,
         See :func:`refine_with_drr`.
     frame : int, optional
         Frame index (the registrar caches the prepared frame under it).
+    screen : int, optional
+        Distinct candidates scored once by ``drr`` before the choice of the ``count``.
 
     Returns
     -------
@@ -137,7 +144,12 @@ def choose_with_drr(registrar: Any, images: Any, group: BoneGroup,
         Every refined finalist, best first.
     """
     prepared = registrar.prepare(images, frame=frame)
+    chosen = finalists(ranked, group, max(count, screen))
+    if len(chosen) > count:
+        scored = [(refine_with_drr(registrar, prepared, group, c, step_mm=step_mm,
+                                   max_evaluations=0).score, i) for i, c in enumerate(chosen)]
+        chosen = [chosen[i] for _, i in sorted(scored, key=lambda t: -t[0])[:count]]
     refined = sorted((refine_with_drr(registrar, prepared, group, c, step_mm=step_mm,
                                       max_evaluations=max_evaluations)
-                      for c in finalists(ranked, group, count)), key=lambda c: -c.score)
+                      for c in chosen), key=lambda c: -c.score)
     return refined[0], refined

@@ -218,7 +218,7 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
         best, by_drr = choose_with_drr(
             sub_registrar(registrar, group.names), images, group, ranked,
             count=options.drr_candidates, step_mm=2.0 * options.fine_mm,
-            max_evaluations=options.drr_evaluations, frame=frame)
+            max_evaluations=options.drr_evaluations, frame=frame, screen=options.drr_screen)
     t_drr = time.perf_counter() - t_drr
     alternatives = distinct_alternatives(best, ranked, group)
     confidence = _bone_margins(fine, group, best, alternatives)

@@ -9,10 +9,10 @@ or the trial's ``initial_pose``). The search (docs/initialization.md):
    orientation is at most ``orientation_deg``; the reference itself is always included.
 2. For each orientation the group is rendered (summed path length) at the reference
    position in every coarse view, and its gradient correlation with the view is computed
-   at every 2-D shift (:func:`~.coarse.shift_map`). The ``peaks`` best shifts of the first
-   two views are paired, each pair triangulated to a 3-D position of the group's centre,
-   and the position scored by the sum over all views of the correlation at its
-   re-projected shift (depth changes of the magnification are ignored at this stage).
+   at every 2-D shift (:func:`~.coarse.shift_map`). The ``peaks`` best shifts of each of
+   the first two views are back-projected and each ray searched for the 3-D position of the
+   group's centre whose re-projected shifts score best summed over all views (depth changes
+   of the magnification are ignored at this stage).
 3. The best ``candidates`` distinct poses are refined by Nelder-Mead on the 6 group
    parameters at the coarse scale, the best ``fine_candidates`` again at ``fine_mm``.
 """
@@ -30,7 +30,6 @@ from scipy.spatial.transform import Rotation
 
 from fluorotrack.errors import InputError
 from fluorotrack.geometry.transforms import compose, params_to_transform
-from fluorotrack.geometry.triangulation import triangulate
 from fluorotrack.initialization.coarse import (
     CoarseView,
     group_roi,
@@ -84,6 +83,16 @@ class InitOptions:
         (:mod:`~.drr_choice`); 0: the path-length score alone chooses.
     drr_evaluations : int
         Nelder-Mead evaluations of each of those refinements.
+    drr_screen : int
+        Where ``drr`` is used: this many best distinct candidates of the path-length stages
+        are scored once by ``drr`` (no refinement) and the ``drr_candidates`` best of them
+        refined; at most ``drr_candidates``: the path-length order alone picks them.
+    local_seeds : int
+        After the scan, the orientations of this many best scan candidates (5 deg apart)
+        are sampled again around them (:func:`local_orientations`); 0: no local sampling.
+    local_step_deg : float
+        Spacing of that local sampling: the 26 neighbours of each seed on a grid of
+        rotation vectors this far apart, then the 26 of the best at half the spacing.
     arrangement : str
         ``"meshes"``: the meshes are in one CT's coordinates (rest poses identity);
         ``"initial"``: the trial's ``initial_pose`` of every bone gives the arrangement;
@@ -104,6 +113,9 @@ class InitOptions:
     mask_mm: float = 8.0
     drr_candidates: int = 3
     drr_evaluations: int = 150
+    drr_screen: int = 12
+    local_seeds: int = 4
+    local_step_deg: float = 4.0
     arrangement: str = "meshes"
 
     def __post_init__(self) -> None:
@@ -117,13 +129,15 @@ class InitOptions:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: must be at least 1")
             setattr(self, name, int(getattr(self, name)))
-        for name in ("drr_candidates", "drr_evaluations"):
+        for name in ("drr_candidates", "drr_evaluations", "drr_screen", "local_seeds"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name}: must be 0 or more")
             setattr(self, name, int(getattr(self, name)))
         for name in ("coarse_mm", "fine_mm"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"{name}: must be positive")
+        if not float(self.local_step_deg) > 0:
+            raise ValueError("local_step_deg: must be positive")
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any] | None, *, source: str = "[init]"
@@ -230,13 +244,47 @@ def _group_pose(rotation: np.ndarray, group: BoneGroup, centre_world: np.ndarray
     return tf
 
 
+#: Depths searched along a peak's ray either side of the reference centre, mm.
+RAY_HALF_LENGTH_MM = 150.0
+
+
+def _ray_points(view: CoarseView, uv: np.ndarray, near: np.ndarray, step_mm: float
+                ) -> np.ndarray:
+    """Points (R, T, 3) along the rays through pixels ``uv`` (R, 2) of ``view``.
+
+    Each ray is sampled every ``step_mm`` within :data:`RAY_HALF_LENGTH_MM` of its point
+    nearest to ``near`` (the reference centre).
+    """
+    M = view.P[:, :3]
+    d = np.linalg.solve(M, np.c_[uv, np.ones(len(uv))].T).T
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t0 = (near - view.source) @ d.T
+    t = np.arange(-RAY_HALF_LENGTH_MM, RAY_HALF_LENGTH_MM + 1e-9, step_mm)
+    return view.source + (t0[:, None] + t[None, :])[..., None] * d[:, None, :]
+
+
+def _px_per_mm(view: CoarseView, point: np.ndarray) -> float:
+    """Coarse pixels per mm at a world point (across the view's ray through it)."""
+    axis = point - view.source
+    axis /= np.linalg.norm(axis)
+    across = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    across /= np.linalg.norm(across)
+    uv = project(view.P, np.stack([point, point + across]))
+    return max(float(np.linalg.norm(uv[1] - uv[0])), 1e-9)
+
+
 def _translate(view_list: Sequence[CoarseView], group: BoneGroup, tf: np.ndarray,
                peaks: int, keep: int) -> list[tuple[float, np.ndarray]]:
     """Best 3-D positions of the group (fixed orientation) from the views' shift maps.
 
-    Returns up to ``keep`` (score, centre) pairs, best first, at least 5 mm apart: a chain
-    of similar bones (vertebrae) also matches one bone further along it, and only the finer
-    stages tell the two apart.
+    The ``peaks`` best shifts of each of the first two views are back-projected, and each
+    ray is searched (every half coarse pixel) for the 3-D centre whose re-projected shifts
+    score best summed over all views; pairing the two views' peak lists instead lost the
+    true place where it was not among one view's best peaks (spine4-static-real frame 0, the
+    column 4 deg from the truth's orientation: the true place scored 0.54, the best pair
+    0.45 at 83 mm). Returns up to ``keep`` (score, centre) pairs, best first, at least 5 mm
+    apart: a chain of similar bones (vertebrae) also matches one bone further along it, and
+    only the finer stages tell the two apart.
     """
     poses = group.poses(tf)
     centre = group.centre_world(tf)
@@ -247,22 +295,18 @@ def _translate(view_list: Sequence[CoarseView], group: BoneGroup, tf: np.ndarray
         if sm is None:
             return []
         maps.append(sm)
-    a, b = view_list[0], view_list[1]
-    pa = maps[0].peaks(peaks, 2)
-    pb = maps[1].peaks(peaks, 2)
-    ca, cb = project(a.P, centre[None])[0], project(b.P, centre[None])[0]
-    ia, ib = np.meshgrid(np.arange(len(pa)), np.arange(len(pb)), indexing="ij")
-    uv = np.stack([ca + pa[ia.ravel()], cb + pb[ib.ravel()]])
-    X = triangulate([a.P, b.P], uv, refine=False)
-    X = X[np.all(np.isfinite(X), axis=1)]
-    if not len(X):
-        return []
+    c0 = [project(v.P, centre[None])[0] for v in view_list]
+    step = 0.5 / _px_per_mm(view_list[0], centre)
+    rays = [_ray_points(view_list[i], c0[i] + maps[i].peaks(peaks, 2), centre, step)
+            for i in (0, 1)]
+    X = np.concatenate([r.reshape(-1, 3) for r in rays])
     total = np.zeros(len(X))
-    for view, sm in zip(view_list, maps, strict=True):
-        c0 = project(view.P, centre[None])[0]
-        total += sm.at(project(view.P, X) - c0)
+    for view, sm, c in zip(view_list, maps, c0, strict=True):
+        total += sm.at(project(view.P, X) - c)
     out: list[tuple[float, np.ndarray]] = []
     for i in np.argsort(-total):
+        if total[i] <= -len(view_list) + 1e-9:
+            break
         if all(np.linalg.norm(X[i] - x) > 5.0 for _, x in out):
             out.append((float(total[i]), X[i]))
         if len(out) >= keep:
@@ -276,9 +320,90 @@ def _distinct(a: np.ndarray, b: np.ndarray, group: BoneGroup, *, mm: float, deg:
     return bool(d > mm or math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0)))) > deg)
 
 
+def _scan(view_list: Sequence[CoarseView], group: BoneGroup, rotations: Sequence[np.ndarray],
+          centre: np.ndarray, options: InitOptions) -> list[Candidate]:
+    """Every rotation (world ``tf_world_group`` orientation) with its best positions."""
+    found = []
+    for rot in rotations:
+        tf = _group_pose(rot, group, centre)
+        for score, position in _translate(view_list, group, tf, options.peaks,
+                                          options.positions):
+            found.append(Candidate(_group_pose(rot, group, position), score,
+                                   scale_mm=options.coarse_mm, evaluations=1))
+    return found
+
+
+def _grid_neighbours(step_deg: float) -> np.ndarray:
+    """Return the 26 rotations whose rotation vectors are the non-zero points of a 3^3 grid."""
+    g = np.radians(step_deg) * np.array([-1.0, 0.0, 1.0])
+    vec = np.stack(np.meshgrid(g, g, g, indexing="ij"), axis=-1).reshape(-1, 3)
+    vec = vec[np.linalg.norm(vec, axis=1) > 0]
+    return Rotation.from_rotvec(vec).as_matrix()
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    cos = (np.trace(a.T @ b) - 1.0) / 2.0
+    return math.degrees(math.acos(float(np.clip(cos, -1.0, 1.0))))
+
+
+def local_orientations(view_list: Sequence[CoarseView], group: BoneGroup,
+                       found: Sequence[Candidate], centre: np.ndarray, options: InitOptions
+                       ) -> list[Candidate]:
+    """Sample the orientations around the scan's best candidates again, finer.
+
+    The scan's orientations are about 10 deg apart within a 45 deg cone of 4000 samples; the
+    true place wins the shift search only within about 4 deg of the truth's orientation
+    (spine4-static-real frame 0: 2 deg off, the truth's place scored best; 6-12 deg off,
+    the column placed 80-100 mm along it did), while the wrong places score well over the
+    same orientations. So the ``local_seeds`` best candidates (orientations 5 deg apart)
+    are each turned to their 26 neighbours on a grid of rotation vectors
+    ``local_step_deg`` apart, the translation searched anew at each, and the best of all
+    each seed's best new one turned again to its 26 neighbours at half the spacing.
+    """
+    if options.local_seeds <= 0 or not found:
+        return []
+    seeds: list[np.ndarray] = []
+    for cand in sorted(found, key=lambda c: -c.score):
+        rot = cand.tf_world_group[:3, :3]
+        if all(_angle_deg(rot, r) > 5.0 for r in seeds):
+            seeds.append(rot)
+        if len(seeds) >= options.local_seeds:
+            break
+    out: list[Candidate] = []
+    step = float(options.local_step_deg)
+    for _ in range(2):
+        turns = _grid_neighbours(step)
+        next_seeds = []
+        for seed in seeds:
+            new = _scan(view_list, group, [t @ seed for t in turns], centre, options)
+            out.extend(new)
+            if new:
+                next_seeds.append(max(new, key=lambda c: c.score).tf_world_group[:3, :3])
+        seeds = next_seeds
+        step *= 0.5
+    return out
+
+
+def _select(found: Sequence[Candidate], group: BoneGroup, options: InitOptions
+            ) -> list[Candidate]:
+    """Return the best candidates, none within 10 mm / 15 deg, ``per_position`` per place."""
+    kept: list[Candidate] = []
+    for cand in sorted(found, key=lambda c: -c.score):
+        here = group.centre_world(cand.tf_world_group)
+        near = [k for k in kept
+                if np.linalg.norm(group.centre_world(k.tf_world_group) - here) <= 10.0]
+        if len(near) < options.per_position and all(
+                _distinct(cand.tf_world_group, k.tf_world_group, group, mm=10.0, deg=15.0)
+                for k in near):
+            kept.append(cand)
+        if len(kept) >= options.candidates:
+            break
+    return kept
+
+
 def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
                       reference: np.ndarray, options: InitOptions) -> list[Candidate]:
-    """Scan (steps 1-2): every sampled orientation with its best position, best first (distinct).
+    """Scan (steps 1-2): sampled orientations with their best positions, best first (distinct).
 
     Parameters
     ----------
@@ -295,32 +420,17 @@ def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
     -------
     list of Candidate
         At most ``options.candidates``, no two within 10 mm and 15 deg of each other and at
-        most ``options.per_position`` with centres within 10 mm.
+        most ``options.per_position`` with centres within 10 mm; the orientations of the
+        sample and those of :func:`local_orientations` around the best of them.
     """
     view_list = list(views.values())
     if len(view_list) < 2:
         raise InputError("init: the search needs at least two camera views")
     centre = group.centre_world(reference)
-    found = []
-    for rot in orientation_samples(options):
-        tf = _group_pose(rot @ reference[:3, :3], group, centre)
-        for score, position in _translate(view_list, group, tf, options.peaks,
-                                          options.positions):
-            found.append(Candidate(_group_pose(tf[:3, :3], group, position), score,
-                                   scale_mm=options.coarse_mm, evaluations=1))
-    found.sort(key=lambda c: -c.score)
-    kept: list[Candidate] = []
-    for cand in found:
-        here = group.centre_world(cand.tf_world_group)
-        near = [k for k in kept
-                if np.linalg.norm(group.centre_world(k.tf_world_group) - here) <= 10.0]
-        if len(near) < options.per_position and all(
-                _distinct(cand.tf_world_group, k.tf_world_group, group, mm=10.0, deg=15.0)
-                for k in near):
-            kept.append(cand)
-        if len(kept) >= options.candidates:
-            break
-    return kept
+    found = _scan(view_list, group, [rot @ reference[:3, :3]
+                                     for rot in orientation_samples(options)], centre, options)
+    found += local_orientations(view_list, group, found, centre, options)
+    return _select(found, group, options)
 
 
 def group_score(views: Mapping[str, CoarseView], group: BoneGroup, tf: np.ndarray,
