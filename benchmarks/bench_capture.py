@@ -246,7 +246,8 @@ def main(argv: list[str] | None = None) -> dict:
     if args.smoke:
         paths, levels, n = [_trial("single-L1", 8, 1)], (20.0,), 1
         args.rotation_samples = 400
-        overrides = {"candidates": 2, "fine_candidates": 1, "max_evaluations": 40}
+        overrides = {"candidates": 2, "fine_candidates": 1, "max_evaluations": 40,
+                     "local_seeds": 1}
     else:
         overrides = {}
         paths = [Path(p) for p in args.trial] if args.trial else [
