@@ -58,9 +58,15 @@ CONFIGS: dict[str, dict] = {
     "pathlength-penalty-last-tol": {"similarity": "pathlength", "pathlength_sigma": 2.0,
                                     "penalty_stages": "last", "penalty_tolerance_mm": 0.3},
     # DRRs of each bone's CT (issue 12), penalty relative to the CT arrangement; the
-    # finest step on a final level at 0.25 mm (RECOMMENDED_WITH_VOLUMES)
+    # finest step on a final level at 0.25 mm whose model adds 100 HU of the mesh's fill
+    # (RECOMMENDED_WITH_VOLUMES)
     "drr": {"similarity": "drr", "drr_point_px": 1.5, "drr_final_pixel_mm": 0.25,
+            "drr_final_soft_tissue_hu": -100.0,
             "penalty_stages": "last", "penalty_tolerance_mm": 0.3, "penalty_relative": True},
+    # the same with the plain CT at the final level (the default before the fill)
+    "drr-no-fill": {"similarity": "drr", "drr_point_px": 1.5, "drr_final_pixel_mm": 0.25,
+                    "penalty_stages": "last", "penalty_tolerance_mm": 0.3,
+                    "penalty_relative": True},
     # the same without the final level (every fine step at 0.5 mm)
     "drr-no-final": {"similarity": "drr", "drr_point_px": 1.5, "penalty_stages": "last",
                      "penalty_tolerance_mm": 0.3, "penalty_relative": True},
@@ -70,8 +76,8 @@ CONFIGS: dict[str, dict] = {
 }
 #: Settings run on the foreign trial (rendered by other code), from its initial poses and
 #: from its truth.
-FOREIGN = ("paper", "paper-no-penalty", "pathlength-penalty-last-tol", "drr", "drr-no-final",
-           "drr-edge")
+FOREIGN = ("paper", "paper-no-penalty", "pathlength-penalty-last-tol", "drr", "drr-no-fill",
+           "drr-no-final", "drr-edge")
 #: Where the foreign trial lies (skipped when absent).
 FOREIGN_TRIAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "foreign-trials" \
     / "upper4-static"

@@ -106,6 +106,21 @@ def test_bone_attenuation_is_bone_minus_soft_tissue(lump, lump_volume):
     assert 350 < mean_hu < 1100
 
 
+def test_soft_tissue_hu_adds_a_uniform_fill_over_the_mask(lump, lump_volume):
+    """A lower ``T`` adds ``-T`` HU wherever the mask holds tissue above it (the mesh's fill)."""
+    base = bone_attenuation(lump, lump_volume, spacing_mm=0.75)
+    filled = bone_attenuation(lump, lump_volume, spacing_mm=0.75, soft_tissue_hu=-100.0)
+    assert len(filled.points) >= len(base.points)
+    import trimesh
+
+    mesh_volume = trimesh.Trimesh(lump.vertices, lump.faces).volume
+    added_hu_mm3 = (filled.total - base.total) / (MU_WATER_PER_MM / 1000.0)
+    # 100 HU over the mesh's inside plus half the 0.5 mm taper shell
+    assert 0.95 * 100.0 * mesh_volume < added_hu_mm3 < 1.25 * 100.0 * mesh_volume
+    raised = bone_attenuation(lump, lump_volume, spacing_mm=0.75, soft_tissue_hu=100.0)
+    assert raised.total < base.total
+
+
 def test_splat_matches_ray_casting(phantoms, drr_cameras, lump, lump_volume):
     """The splatted line integral agrees with the simulator's ray caster on the same voxels."""
     cam = drr_cameras["cam1"]
@@ -213,6 +228,24 @@ def test_drr_levels_follow_the_step_schedule(phantoms, drr_cameras, lump, lump_v
     assert levels == dict(zip((2.0, 1.0, 0.5, 0.25), expected, strict=True)), levels
     t, r = _errors(res.poses["lump"], lump.centroid)
     assert t < 0.25 and r < 0.5, (t, r)
+
+
+def test_mesh_fill_is_the_final_levels_only(phantoms, drr_cameras, lump, lump_volume):
+    """``drr_final_soft_tissue_hu`` < 0 adds the mesh's fill to the final level's points;
+    the coarse and fine levels keep the plain CT (``T`` = 0)."""
+    images = render_frames(phantoms, drr_cameras, {"lump": lump}, {"lump": np.eye(4)}, seed=3)
+    opts = RegistrationOptions(similarity="drr", drr_final_pixel_mm=0.5,
+                               drr_final_soft_tissue_hu=-100.0)
+    registrar = FrameRegistrar(drr_cameras, {"lump": lump}, options=opts,
+                               volumes={"lump": lump_volume})
+    prepared = registrar.prepare(images, frame=0)
+    totals = {level: registrar.similarity(prepared, [np.eye(4)], coarse=level == "coarse",
+                                          final=level == "final").attenuations[0].total
+              for level in ("coarse", "fine", "final")}
+    plain = bone_attenuation(lump, lump_volume, spacing_mm=0.75).total
+    assert totals["coarse"] == pytest.approx(plain, rel=0.05)
+    assert totals["fine"] == pytest.approx(plain, rel=0.05)
+    assert totals["final"] > 1.1 * totals["fine"]
 
 
 def test_drr_level_options_are_checked():

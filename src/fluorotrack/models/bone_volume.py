@@ -30,6 +30,14 @@ in the margin add nothing), times ``m(p)``. ``mu_water`` = :data:`MU_WATER_PER_M
 (0.02 / mm, about 60 keV) only sets the units: the line integral of ``a`` along a ray is the
 bone's share of ``-log`` of the transmitted intensity.
 
+``soft_tissue_hu`` (``T``, default :data:`SOFT_TISSUE_HU`) replaces the 0 HU: with ``T`` < 0
+every point of the mask above ``T`` gains ``-T`` HU, so the model is the CT's DRR plus
+``-T`` times the mesh's uniform-density path length. That path length rises steeply at the
+mesh's silhouette, where the CT (0.7 x 0.7 x 2.5 mm voxels) has blurred the cortex into its
+surroundings: it gives back the sharp outline that radiographs of real, finer bone have.
+The ``drr`` default of registration uses ``T = -100`` at its final level only (measured in
+docs/registration.md, "Measured: what biases the rotations").
+
 Sampling
 --------
 The CT is resampled trilinearly (``scipy.ndimage.map_coordinates``, order 1) onto a regular
@@ -123,6 +131,7 @@ def bone_attenuation(
     spacing_mm: float = 0.5,
     margin_mm: float = DEFAULT_MARGIN_MM,
     taper_mm: float = DEFAULT_TAPER_MM,
+    soft_tissue_hu: float = SOFT_TISSUE_HU,
     source: str = "volume",
 ) -> BoneAttenuation:
     """Return the bone's attenuation points from its CT volume.
@@ -138,6 +147,10 @@ def bone_attenuation(
         Grid spacing of the points, mm.
     margin_mm, taper_mm : float, optional
         Mask margin and taper, mm.
+    soft_tissue_hu : float, optional
+        ``T`` of the attenuation ``mu_water max(0, HU - T) / 1000`` inside the mask
+        (:data:`SOFT_TISSUE_HU`, water, by default). A lower ``T`` adds a uniform
+        ``-T`` HU over the mask, i.e. the mesh's own path length (see the module docstring).
     source : str, optional
         Named in error messages (the volume file).
 
@@ -169,8 +182,8 @@ def bone_attenuation(
     hu = ndimage.map_coordinates(
         np.asarray(volume.data, dtype=np.float32), ijk.T, order=1, mode="nearest"
     )
-    hu = np.where(inside, hu, SOFT_TISSUE_HU)
-    att = MU_WATER_PER_MM * np.maximum(hu - SOFT_TISSUE_HU, 0.0) / 1000.0
+    hu = np.where(inside, hu, soft_tissue_hu)
+    att = MU_WATER_PER_MM * np.maximum(hu - soft_tissue_hu, 0.0) / 1000.0
     weights = att * mask * spacing_mm**3
     keep = weights > 0
     return BoneAttenuation(

@@ -116,8 +116,12 @@ class DrrLevels:
         """Binning factor whose pixel is closest to ``pixel_mm`` at the bones (>= 1)."""
         return max(1, int(round(pixel_mm * self.px_per_mm(initial))))
 
-    def attenuation(self, index: int, spacing_mm: float) -> BoneAttenuation | None:
-        """Bone ``index``'s attenuation points at that spacing (cached on the bone)."""
+    def attenuation(self, index: int, spacing_mm: float, soft_tissue_hu: float = 0.0
+                    ) -> BoneAttenuation | None:
+        """Bone ``index``'s attenuation points at that spacing (cached on the bone).
+
+        ``soft_tissue_hu`` is ``T`` of :func:`~fluorotrack.models.bone_volume.bone_attenuation`.
+        """
         volume = self.volumes[index]
         if volume is None:
             return None
@@ -125,12 +129,14 @@ class DrrLevels:
         # snapped to steps of 2.5 % so that frames whose initial poses differ a little reuse
         # the points (resampling a bone's volume costs more than a whole analytic solve)
         spacing_mm = float(np.exp(np.round(np.log(spacing_mm) * 40.0) / 40.0))
-        key = ("drr_points", round(spacing_mm, 4), opt.drr_margin_mm, opt.drr_taper_mm)
+        key = ("drr_points", round(spacing_mm, 4), opt.drr_margin_mm, opt.drr_taper_mm,
+               soft_tissue_hu)
         bone = self.bones[index]
         cached = bone.extra.get(key)
         if cached is None:
             cached = bone_attenuation(bone, volume, spacing_mm=spacing_mm,
                                       margin_mm=opt.drr_margin_mm, taper_mm=opt.drr_taper_mm,
+                                      soft_tissue_hu=soft_tissue_hu,
                                       source=f"volume of {bone.name}")
             bone.extra[key] = cached
         return cached
@@ -184,7 +190,10 @@ class DrrLevels:
                 cands = [(n, cv2.GaussianBlur(a, (0, 0), sigmaX=opt.drr_sigma,
                                               sigmaY=opt.drr_sigma)) for n, a in cands]
             images[c] = cands
-        att = [self.attenuation(i, spacing) for i in range(len(self.bones))]
+        # the mesh's fill (T < 0) at the final level only: from 3 mm starts it led the
+        # coarse and fine levels off (docs/registration.md, "what biases the rotations")
+        fill = opt.drr_final_soft_tissue_hu if final and opt.drr_final_pixel_mm > 0 else 0.0
+        att = [self.attenuation(i, spacing, fill) for i in range(len(self.bones))]
         caps = [truncation_caps(bone, volume)
                 for bone, volume in zip(self.bones, self.volumes, strict=True)]
         valid = working_masks(cameras, b, fields, caps, initial,

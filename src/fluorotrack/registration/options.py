@@ -46,6 +46,7 @@ RECOMMENDED_WITH_VOLUMES: dict[str, Any] = {
     "similarity": "drr",
     "drr_point_px": 1.5,
     "drr_final_pixel_mm": 0.25,
+    "drr_final_soft_tissue_hu": -100.0,
     "penalty_stages": "last",
     "penalty_tolerance_mm": 0.3,
     "penalty_relative": True,
@@ -181,6 +182,12 @@ class RegistrationOptions:
     drr_margin_mm, drr_taper_mm : float
         Mask of the bone's voxels: signed distance to the mesh <= margin, cosine taper over
         ``taper`` beyond (:mod:`fluorotrack.models.bone_volume`).
+    drr_final_soft_tissue_hu : float
+        ``T`` of the bone's attenuation ``max(0, HU - T)`` inside the mask at the final
+        level (the other levels use 0: water; no effect without a final level). A negative
+        ``T`` adds ``-T`` HU uniformly over the mesh's inside: the mesh's sharp outline,
+        which the CT's voxels blur (docs/registration.md, "Measured: what biases the
+        rotations").
     drr_context_rounds : int
         How often the step schedule is run: the neighbours' context poses are updated
         after each BFGS run; with more than one round the schedule repeats its finest
@@ -250,6 +257,7 @@ class RegistrationOptions:
     drr_measure: str = "gradient"
     drr_margin_mm: float = 0.0
     drr_taper_mm: float = 0.5
+    drr_final_soft_tissue_hu: float = 0.0
     drr_context_rounds: int = 1
     drr_edge_weight: float = 0.0
     intensity: str = "auto"
