@@ -247,8 +247,36 @@ def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded
             "recovery": options.recovery, "blank": list(blank), "occluded": occluded,
             "occluded_frames": list(occluded_frames), "outcome": summary.outcome(),
             "planted_not_flagged": missed, "failed_beyond_planted": lost,
+            "back_after": back_after(out, blank, occluded, occluded_frames),
             "errors": _errors_per_frame(table), "seconds_per_frame":
             (time.perf_counter() - t0) / max(summary.frames, 1)}
+
+
+def back_after(out: Path, blank: tuple[int, ...], occluded: str,
+               occluded_frames: tuple[int, ...]) -> dict:
+    """Per planted event, per bone: frames after it until the bone is ``ok`` again.
+
+    Events: each blank frame (every bone) and the occluded run (the occluded bone only);
+    1 means ``ok`` in the first frame after the event, None: not ``ok`` again in the run.
+    """
+    records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    status = {int(r["frame"]): r["status"] for r in records}
+    events = [(f"blank {k}", k, None) for k in blank]
+    if occluded_frames:
+        events.append((f"{occluded} occluded {min(occluded_frames)}-{max(occluded_frames)}",
+                       max(occluded_frames), occluded))
+    result: dict = {}
+    for label, last, only in events:
+        per_bone = {}
+        for bone in (status[min(status)] if status else {}):
+            if only is not None and bone != only:
+                continue
+            after = [k for k in sorted(status) if k > last]
+            back = next((k - last for k in after if status[k][bone] == "ok"), None)
+            per_bone[bone] = back
+        if any(k > last for k in status):
+            result[label] = per_bone
+    return result
 
 
 def _errors_per_frame(table) -> dict:

@@ -7,10 +7,12 @@ Figures (issue 6 acceptance):
   per-status counts, mean absolute error per axis (dx, dy, dz mm in each bone's true
   anatomical axes; theta, phi, psi deg, y-x-z Euler angles of ``R_true^T R_est``) per bone
   and pooled, against the paper's dynamic 0.36 mm / 0.42 deg.
-- ``fast``: ``spine4-fast`` (6-10 mm, 5-8 deg between frames) tracked three times: with
-  template prediction, with constant velocity only (``--no-template``), and from the
-  previous frame's result (the paper's plain frame-by-frame registration). Baselines of
-  the template predictor measured in the same run: failed frames and errors of each.
+- ``fast``: ``spine4-fast`` (6-10 mm, 5-8 deg between frames) tracked with template
+  prediction, with constant velocity only (``--no-template``), from the previous frame's
+  result (the paper's plain frame-by-frame registration), and with constant velocity
+  without the whole-bone search (``velocity-noshift``: the baseline of the large-motion
+  search, ``tracking.motion_search``); ``--fast-predictors`` picks the runs,
+  ``--fast-frames`` a shorter trial. Failed frames and errors of each, same run.
 - seconds per frame of each run (wall time, this machine).
 
 Trials are simulated once into ``cache_dir()/bench-track/`` and reused, or given with
@@ -70,16 +72,18 @@ def _evaluate(trial, out: Path) -> dict:
     return out_dict
 
 
-def _track(folder: Path, out: Path, predictor: str) -> dict:
+def _track(folder: Path, out: Path, predictor: str, *, frames: int | None = None,
+           tracking: dict | None = None) -> dict:
+    """Track ``folder`` (its first ``frames``) with ``predictor`` and ``tracking`` keys."""
     from fluorotrack.io.trial import load_trial
     from fluorotrack.tracking.loop import Tracker, TrackingOptions, frame_order
 
     trial = load_trial(folder)
-    table = (trial.options or {}).get("tracking", {})
+    table = {**(trial.options or {}).get("tracking", {}), **(tracking or {})}
     options = replace(TrackingOptions.from_mapping(table), predictor=predictor)
+    n = trial.n_frames if frames is None else min(frames, trial.n_frames)
     t0 = time.perf_counter()
-    summary = Tracker(trial, options=options).run(out, frame_order(0, trial.n_frames),
-                                                  overwrite=True)
+    summary = Tracker(trial, options=options).run(out, frame_order(0, n), overwrite=True)
     wall = time.perf_counter() - t0
     failed = sum(len(v) for v in summary.failed_frames.values())
     low = sum(c["low-score"] for c in summary.status_counts.values())
@@ -89,7 +93,8 @@ def _track(folder: Path, out: Path, predictor: str) -> dict:
         "bone_frames_low_score": low,
         "frames_with_a_failure": len({k for v in summary.failed_frames.values() for k in v}),
         "predictors": {p: sum(c[p] for c in summary.predictor_counts.values())
-                       for p in ("initial", "template", "velocity", "previous")},
+                       for p in ("initial", "template", "velocity", "previous", "shift",
+                                 "recovered")},
         "seconds_per_frame": wall / max(summary.frames, 1),
     }
     result["errors"] = _evaluate(trial, out)
@@ -118,6 +123,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--skip-fast", action="store_true")
     parser.add_argument("--dynamic-predictors", default="template,velocity",
                         help="comma-separated predictors for the dynamic trial")
+    parser.add_argument("--fast-predictors", default="template,velocity,previous,velocity-noshift",
+                        help="comma-separated runs of the fast trial (-noshift: without the "
+                        "whole-bone search, the baseline of large motion)")
+    parser.add_argument("--fast-frames", type=int, default=None,
+                        help="simulate and track only this many frames of spine4-fast")
     args = parser.parse_args(argv)
 
     from fluorotrack.data import cache_dir
@@ -147,11 +157,13 @@ def main(argv: list[str] | None = None) -> dict:
                 and np.max(r_axes) <= 0.42
             )
     if not args.skip_fast:
-        folder = _trial("spine4-fast", args.binning, None, args.seed, args.fast)
-        for predictor in ("template", "velocity", "previous"):
-            res = _track(folder, work / f"{folder.name}-{predictor}", predictor)
-            results[f"fast_{predictor}"] = res
-            _print_errors(f"spine4-fast, {predictor} prediction ({res['frames']} frames, "
+        folder = _trial("spine4-fast", args.binning, args.fast_frames, args.seed, args.fast)
+        for run in args.fast_predictors.split(","):
+            predictor, _, variant = run.partition("-")
+            res = _track(folder, work / f"{folder.name}-{run}", predictor,
+                         tracking={"shift": False} if variant == "noshift" else None)
+            results[f"fast_{run.replace('-', '_')}"] = res
+            _print_errors(f"spine4-fast, {run} prediction ({res['frames']} frames, "
                           f"{res['bone_frames_failed']} bone-frames failed, "
                           f"{res['bone_frames_low_score']} low-score): mean |error|",
                           res["errors"])

@@ -119,3 +119,59 @@ def write_synthetic_trial(folder, n_frames=8, *, blank=(), seed=0, tracking=None
     }
     write_trial(folder, spec)
     return truth
+
+
+def write_stacked_trial(folder, n_frames=8, *, occluded=(), seed=0, tracking=None,
+                        registration=None, size=288, focal=4000.0, gap_mm=4.0):
+    """Write a two-bone trial: ellipsoids ``A`` (below) and ``B`` stacked along z.
+
+    Both move with one smooth motion (:func:`motion`, the first frames of a 12-frame
+    period). In the frames ``occluded`` an
+    opaque box (``B``'s silhouette box dilated 3 px, filled with the 5th percentile grey:
+    as dark as bone, so the frame's grey-level window does not change) hides
+    ``B`` in both views, as an occluder in the beam would. Returns the truth
+    ``{name: [tf per frame]}``.
+    """
+    folder = Path(folder)
+    cameras = make_cameras(size, focal)
+    half = RADII[2] + gap_mm / 2
+    offsets = {"A": params_to_transform(np.array([0, 0, -half, 0, 0, 0.0]), np.zeros(3)),
+               "B": params_to_transform(np.array([0, 0, half, 0, 0, 0.0]), np.zeros(3))}
+    bones = {n: ellipsoid_bone(n) for n in offsets}
+    textures = {"A": texture(seed), "B": texture(seed + 5)}
+    # the first frames of a 12-frame period: about 1.7 mm and 1.3 deg between frames
+    motions = motion(max(n_frames, 12), amp_mm=3.0, amp_rad=0.04, seed=seed)[:n_frames]
+    truth = {n: [m @ off for m in motions] for n, off in offsets.items()}
+    for k in range(n_frames):
+        for name, cam in cameras.items():
+            masks = {n: silhouette_mask(bones[n], truth[n][k], cam) for n in bones}
+            both = np.maximum(masks["A"], masks["B"]).astype(np.float32)
+            img = 3000.0 - 900.0 * cv2.GaussianBlur(both, (0, 0), 1.0)
+            for n in bones:
+                blobs, sizes, weights = textures[n]
+                uv = cam.project(apply_transform(truth[n][k], blobs))
+                img = blob_image(cam, uv, sizes, weights, img).astype(np.float64)
+            img = np.clip(img, 0, 65535).astype(np.uint16)
+            if k in occluded:
+                v, u = np.nonzero(masks["B"])
+                fill = np.percentile(img, 5)  # as dark as bone, not darker: the window stays
+                img[max(v.min() - 3, 0):v.max() + 4, max(u.min() - 3, 0):u.max() + 4] = fill
+            write_tiff16(folder / "images" / name / f"{k:04d}.tif", img)
+    for n, bone in bones.items():
+        write_mesh(folder / "meshes" / f"{n}.stl", bone.vertices, bone.faces)
+    write_poses_csv(folder / "truth" / "poses.csv",
+                    [PoseRow(k, n, truth[n][k]) for k in range(n_frames) for n in bones])
+    error = params_to_transform(np.array([0.5, -0.4, 0.3, 0.01, -0.008, 0.006]), np.zeros(3))
+    spec = {
+        "name": "stacked",
+        "frame_rate": 15.0,
+        "truth": "truth/poses.csv",
+        "cameras": {n: {"images": f"images/{n}", "projection": c.P, "canny_low": 20.0,
+                        "canny_high": 40.0} for n, c in cameras.items()},
+        "bones": {n: {"mesh": f"meshes/{n}.stl", "initial_pose": error @ truth[n][0]}
+                  for n in bones},
+        "registration": {"similarity": "paper", **(registration or {})},
+        "tracking": {"template_px": 15, **(tracking or {})},
+    }
+    write_trial(folder, spec)
+    return truth

@@ -57,7 +57,9 @@ from fluorotrack.registration.solve import (
     RegistrationOptions,
     registrar_from_trial,
 )
+from fluorotrack.tracking.hold import HeldRegistrars, hold_collapsed
 from fluorotrack.tracking.landmarks import select_landmarks_for_bones
+from fluorotrack.tracking.motion_search import shifted_guess
 from fluorotrack.tracking.options import (
     MAX_SEARCH_SCALE,
     PREDICTORS,
@@ -81,6 +83,7 @@ from fluorotrack.tracking.status import (
     contour_support,
     min_edge_pixels_for,
     pose_jump,
+    reference_score,
 )
 from fluorotrack.tracking.summary import PREDICTOR_LABELS, TrackSummary, summarise
 
@@ -168,6 +171,7 @@ class Tracker:
         self.bones = self.registrar.bones
         self.template_px = {n: options.template.template_size(c) for n, c in self.cameras.items()}
         self._images: dict[int, dict[str, np.ndarray]] = {}
+        self._held = HeldRegistrars(self.registrar)  # registrars without held bones
         #: The lock of a dead run that the last :meth:`run` took over (None: there was none).
         self.stale_lock: dict[str, Any] | None = None
 
@@ -327,15 +331,19 @@ class Tracker:
             guess, fallback = tf_last, "previous"
         if self.options.predictor == "previous":
             return tf_last, "previous", {}, None
+        info: dict[str, Any] = {}
+        plain = (guess, fallback)  # the template pose is compared with this one
+        if self.options.shift.shift:  # large motion: the guess moved to the whole bone
+            guess, fallback = self._shift_guess(k, name, st, guess, fallback, images_k, info)
         if self.options.predictor == "velocity" or st.landmarks is None:
-            return guess, fallback, {}, None
+            return guess, fallback, info, None
         pred = predict_by_templates(
             self.cameras, st.landmarks, tf_last, self.corrected(f_last), images_k,
             tf_guess=guess, options=self.options.template,
             search_scale=min(abs(k - f_last), MAX_SEARCH_SCALE),
         )
-        info = {"matched": pred.n_matched, "landmarks": pred.n_landmarks,
-                "from_frame": f_last}
+        info.update({"matched": pred.n_matched, "landmarks": pred.n_landmarks,
+                     "from_frame": f_last})
         if pred.tf_world_bone is None:
             info["reason"] = pred.reason
             return guess, fallback, info, None
@@ -346,7 +354,14 @@ class Tracker:
         if dist > rules.max_translation_mm * gap or angle > rules.max_rotation_deg * gap:
             info["reason"] = f"template motion {dist:.1f} mm / {angle:.1f} deg is implausible"
             return guess, fallback, info, None
-        return pred.tf_world_bone, "template", info, (guess, fallback)
+        return pred.tf_world_bone, "template", info, plain
+
+    def _shift_guess(self, k: int, name: str, st: _BoneState, guess: np.ndarray,
+                     fallback: str, images_k: Mapping[str, np.ndarray], info: dict[str, Any]
+                     ) -> tuple[np.ndarray, str]:
+        """Return the guess moved by the whole-bone search, or as it is (:func:`shifted_guess`)."""
+        return shifted_guess(self.cameras, self.bones[name], st.good, k, (guess, fallback),
+                             self.corrected(st.good[-1][0]), images_k, self.options, info)
 
     def _register_best(self, prepared: Any, k: int, predicted: dict[str, np.ndarray],
                        predictor: dict[str, str], info: dict[str, dict[str, Any]],
@@ -402,11 +417,22 @@ class Tracker:
                 self.registrar, frame, {n: st.good for n, st in state.items()}, verdicts,
                 recovery, classify_frame=lambda f: self.classify_frame(f, state),
                 statuses=(FAILED,) if self.options.recovery == "failed" else (FAILED, LOW_SCORE),
+                returning=[n for n, st in state.items() if st.good and abs(k - st.good[-1][0]) > 1],
             )
+        held: dict[str, str] = {}
+        before_hold = {n: v[0].status for n, v in verdicts.items()}
+        if self.options.hold and self._has_edges(frame):
+            n_ref = self.options.status.reference_frames
+            verdicts = hold_collapsed(
+                self._held, frame, verdicts,
+                {n: reference_score(st.history, n_ref) for n, st in state.items()}, held,
+                classify_frame=lambda f: self.classify_frame(f, state))
         rows = [PoseRow(k, name, tf, {"score": score, "status": verdict.status,
                                       "predictor": frame.predictor[name]})
                 for name, (verdict, tf, score) in verdicts.items() if verdict.status != FAILED]
         rec = self._record(frame, verdicts, pred_info, recovery)
+        if held:
+            rec["hold"] = {"held": held, "first_status": before_hold}
         # Landmarks are chosen in a bone's first good frame, at the registered poses.
         good_now = {r.bone: r.tf_world_bone for r in rows}
         pick = [n for n, st in state.items() if st.landmarks is None and n in good_now]

@@ -13,6 +13,7 @@ from typing import Any
 
 from fluorotrack.errors import InputError
 from fluorotrack.registration.solve import RECOMMENDED_SETTINGS
+from fluorotrack.tracking.motion_search import ShiftOptions
 from fluorotrack.tracking.predict import TemplateOptions
 from fluorotrack.tracking.status import StatusRules
 
@@ -49,6 +50,13 @@ class TrackingOptions:
     recovery : str
         Which flagged bones are registered again from the recovery hypotheses:
         :data:`RECOVERY_MODES`.
+    shift : ShiftOptions
+        The whole-bone search for large motion (keys ``shift``, ``shift_min_mm``,
+        ``shift_first_mm``, ``shift_min_correlation``, ``shift_apply_mm``:
+        :mod:`fluorotrack.tracking.motion_search`).
+    hold : bool
+        Hold a bone whose score collapsed at its prediction and register the others again
+        without it (:mod:`fluorotrack.tracking.hold`).
     """
 
     predictor: str = "template"
@@ -56,6 +64,8 @@ class TrackingOptions:
     template: TemplateOptions = field(default_factory=TemplateOptions)
     status: StatusRules = field(default_factory=StatusRules)
     recovery: str = "failed"
+    shift: ShiftOptions = field(default_factory=ShiftOptions)
+    hold: bool = True
 
     def __post_init__(self) -> None:
         if self.recovery not in RECOVERY_MODES:
@@ -65,6 +75,8 @@ class TrackingOptions:
             raise InputError(
                 f"[tracking] predictor: {self.predictor!r} is not one of {', '.join(PREDICTORS)}"
             )
+        if not isinstance(self.hold, bool):
+            raise InputError(f"[tracking] hold: expected true or false, got {self.hold!r}")
         if self.n_landmarks < 3:
             raise InputError(f"[tracking] n_landmarks: need at least 3, got {self.n_landmarks}")
 
@@ -86,16 +98,18 @@ class TrackingOptions:
         TrackingOptions
         """
         table = dict(table or {})
-        own = {"predictor", "n_landmarks", "recovery"}
+        own = {"predictor", "n_landmarks", "recovery", "hold"}
         tpl_keys = {f.name for f in fields(TemplateOptions)}
         status_keys = {f.name for f in fields(StatusRules)}
-        unknown = sorted(set(table) - own - tpl_keys - status_keys)
+        shift_keys = {f.name for f in fields(ShiftOptions)}
+        unknown = sorted(set(table) - own - tpl_keys - status_keys - shift_keys)
         if unknown:
             raise InputError(f"{source}: unknown key(s) {', '.join(unknown)}")
         try:
             template = TemplateOptions(**{k: v for k, v in table.items() if k in tpl_keys})
             status = StatusRules(**{k: v for k, v in table.items() if k in status_keys})
-            return cls(template=template, status=status,
+            shift = ShiftOptions(**{k: v for k, v in table.items() if k in shift_keys})
+            return cls(template=template, status=status, shift=shift,
                        **{k: v for k, v in table.items() if k in own})
         except (TypeError, ValueError) as exc:
             raise InputError(f"{source}: {exc}") from None
@@ -103,7 +117,8 @@ class TrackingOptions:
     def to_dict(self) -> dict[str, Any]:
         """Flat plain-dict form (the keys of :meth:`from_mapping`)."""
         return {"predictor": self.predictor, "n_landmarks": self.n_landmarks,
-                "recovery": self.recovery, **asdict(self.template), **asdict(self.status)}
+                "recovery": self.recovery, "hold": self.hold, **asdict(self.template),
+                **asdict(self.status), **asdict(self.shift)}
 
 
 def registration_table(trial: Any, similarity: str | None = None, *,

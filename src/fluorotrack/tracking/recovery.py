@@ -242,6 +242,7 @@ def recover_frame(
     *,
     classify_frame: Callable[[TrackedFrame], Verdicts],
     statuses: Sequence[str],
+    returning: Sequence[str] = (),
 ) -> Verdicts:
     """Register a frame's flagged bones again from the hypotheses; keep the best result.
 
@@ -263,6 +264,9 @@ def recover_frame(
         Applies the status rules to ``frame`` (after a hypothesis won).
     statuses : sequence of str
         Statuses that start a recovery.
+    returning : sequence of str
+        Bones whose last good frame is not the frame before (they were failed or held
+        since): for them ``low-score`` starts a recovery too.
 
     Returns
     -------
@@ -274,7 +278,9 @@ def recover_frame(
     objective: float | None = None
     for name in registrar.bones:
         first = verdicts[name][0]
-        if first.status not in statuses or not goods[name]:
+        starts_recovery = first.status in statuses or (
+            name in returning and first.status == "low-score")
+        if not starts_recovery or not goods[name]:
             continue
         if objective is None:
             objective = _or_minus_inf(frame_objective(registrar, frame.prepared, roi,

@@ -122,10 +122,14 @@ class BoneStatus:
     reason: str = ""
 
 
-def _reference(values: Sequence[float], n: int) -> float | None:
-    """Median of the first ``n`` finite values, None when there are none."""
+def reference_score(values: Sequence[float], n: int) -> float | None:
+    """Median of the first ``n`` finite values, None when there are none.
+
+    The reference of the ratio rules, from a bone's score or contour support history.
+    """
     first = np.asarray([v for v in values if v is not None and np.isfinite(v)][:n], np.float64)
     return float(np.median(first)) if first.size else None
+
 
 
 def pose_jump(
@@ -244,7 +248,7 @@ def classify(
     if score < rules.min_score:
         return BoneStatus(FAILED, f"score {score:.3f} below {rules.min_score}")
     suspect = []
-    reference = _reference(history, rules.reference_frames)
+    reference = reference_score(history, rules.reference_frames)
     if reference is not None:
         if score < rules.fail_ratio * reference:
             return BoneStatus(
@@ -252,7 +256,7 @@ def classify(
             )
         if score < rules.low_ratio * reference:
             suspect.append(f"score {score:.3f} below {rules.low_ratio} x reference {reference:.3f}")
-    ref_support = _reference(support_history, rules.reference_frames)
+    ref_support = reference_score(support_history, rules.reference_frames)
     if support is not None and ref_support is not None and np.isfinite(support) \
             and support < rules.support_ratio * ref_support:
         suspect.append(f"contour support {support:.2f} below {rules.support_ratio} x reference "

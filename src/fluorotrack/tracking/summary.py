@@ -16,8 +16,9 @@ import numpy as np
 from fluorotrack.tracking.status import FAILED, OK, STATUSES
 
 #: Predictor names that appear per frame and bone in the output (``recovered``: the pose
-#: came from a recovery hypothesis, named in the frame's ``recovery`` record).
-PREDICTOR_LABELS = ("initial", "template", "velocity", "previous", "recovered")
+#: came from a recovery hypothesis, named in the frame's ``recovery`` record; ``shift``: the
+#: guess moved by the whole-bone search, :mod:`.motion_search`).
+PREDICTOR_LABELS = ("initial", "template", "velocity", "previous", "shift", "recovered")
 
 
 @dataclass
@@ -71,9 +72,15 @@ class TrackSummary:
 
 
 def first_status(rec: dict[str, Any], bone: str) -> str:
-    """Return the bone's status after the frame's first registration (before recovery)."""
+    """Return the bone's status after the frame's first registration.
+
+    That is before recovery and before collapsed bones were held (:mod:`.hold`).
+    """
     recovery = (rec.get("recovery") or {}).get(bone)
-    return recovery["from_status"] if recovery else rec["status"][bone]
+    if recovery:
+        return recovery["from_status"]
+    before_hold = (rec.get("hold") or {}).get("first_status") or {}
+    return before_hold.get(bone, rec["status"][bone])
 
 
 def summarise(bones: Sequence[str], n_frames: int, records: Sequence[dict[str, Any]],

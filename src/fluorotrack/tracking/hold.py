@@ -1,0 +1,166 @@
+"""Holding a bone whose score collapsed at its prediction, so it cannot push its neighbours.
+
+An occluded bone (an opaque object in the beam, a bone hidden behind implant hardware)
+has no image evidence: its score ``S_i`` collapses wherever it is put, and the
+registration moves it wherever the penalty and the noise take it. Registered together
+with its neighbours, it then drags them: on the planted trial of ``bench_detect`` an
+opaque box over L1 in both views left T12 and L1 20-30 mm off and T11 7.8 mm off
+(``docs/tracking.md``), because the penetration penalty of the wandering bone dominates the
+frame's objective.
+
+:func:`hold_collapsed` therefore, after the frame's registration, status pass and
+recovery, takes the bone whose score collapsed most (status ``failed`` by the score rules:
+``S_i`` below ``min_score`` or below ``fail_ratio`` times its reference; the lowest ratio
+of score to reference first), fixes it at its prediction and registers the other bones
+again, from their predictions, without it (:class:`HeldRegistrars`: a registrar of the
+other bones, its own penalty pairs; the prepared frame is shared). The status rules are
+applied again; while another bone is still ``failed`` by the score rules it is held too,
+as long as one bone stays free. A held bone stays ``failed`` (no row in ``poses.csv``;
+the next frames predict it from its last good frames, scaled by the gap, and re-find it
+when it shows again: recovery's hypotheses); its reason says it was held.
+
+Everything is deterministic, so a resumed run holds exactly as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from fluorotrack.registration.result import FrameResult
+from fluorotrack.tracking.recovery import TrackedFrame, Verdicts
+from fluorotrack.tracking.status import FAILED, BoneStatus
+
+#: Prefix of the reason of a held bone.
+HELD_REASON = "held at its prediction"
+
+
+def collapsed(verdicts: Verdicts, held: Mapping[str, str]) -> list[str]:
+    """Bones not held yet whose status is ``failed`` by the score rules.
+
+    ``min_score`` or ``fail_ratio``: their reasons start with ``"score "``
+    (:func:`~.status.classify`).
+    """
+    return [n for n, (v, _, _) in verdicts.items()
+            if n not in held and v.status == FAILED and v.reason.startswith("score ")]
+
+
+class HeldRegistrars:
+    """Registrars of subsets of a registrar's bones, built once per subset and kept.
+
+    Parameters
+    ----------
+    registrar : FrameRegistrar
+        The run's registrar: its cameras, camera settings, options and volumes.
+    """
+
+    def __init__(self, registrar: Any) -> None:
+        self.registrar = registrar
+        self._subsets: dict[tuple[str, ...], Any] = {}
+
+    def without(self, held: tuple[str, ...]) -> Any:
+        """Return a registrar of the bones not in ``held`` (their order kept)."""
+        from fluorotrack.registration.solve import FrameRegistrar
+
+        full = self.registrar
+        free = tuple(n for n in full.bones if n not in held)
+        if free not in self._subsets:
+            volumes = dict(zip(full.bones, full.drr.volumes, strict=True))
+            self._subsets[free] = FrameRegistrar(
+                full.cameras, {n: full.bones[n] for n in free}, settings=full.settings,
+                options=full.options, volumes={n: volumes[n] for n in free})
+        return self._subsets[free]
+
+
+def register_holding(registrars: HeldRegistrars, prepared: Any, starts: Mapping[str, np.ndarray],
+                     held: tuple[str, ...], *, frame: int) -> FrameResult:
+    """Register the bones not in ``held`` from ``starts``; the held ones stay at their starts.
+
+    Returns one :class:`FrameResult` over every bone of the run's registrar, in its order:
+    the held bones with their start as pose, their score and per-camera scores there (one
+    similarity term with the ROIs of ``starts``), ``bone_status`` ``lost``; the objective
+    and initial objective are those of the free bones plus the held bones' scores.
+    """
+    full = registrars.registrar
+    sub = registrars.without(held).register(
+        prepared, {n: starts[n] for n in full.bones if n not in held}, frame=frame)
+    names = list(full.bones)
+    sim = full.similarity(prepared, [np.asarray(starts[n], np.float64) for n in names])
+    poses, scores, cam_scores = {}, {}, {}
+    for i, n in enumerate(names):
+        if n in held:
+            poses[n] = np.asarray(starts[n], np.float64)
+            cam_scores[n] = {c: float(v) for c, v in sim.camera_scores(i, poses[n]).items()}
+            scores[n] = float(sum(cam_scores[n].values()))
+        else:
+            poses[n], scores[n], cam_scores[n] = sub.poses[n], sub.scores[n], \
+                sub.camera_scores.get(n, {})
+    extra = float(sum(scores[n] for n in held))
+    return FrameResult(
+        frame=sub.frame, poses=poses, scores=scores, objective=sub.objective + extra,
+        penetration=dict(sub.penetration), iterations=sub.iterations,
+        evaluations=sub.evaluations, seconds=sub.seconds, converged=sub.converged,
+        message=sub.message, initial_objective=sub.initial_objective + extra,
+        camera_scores=cam_scores, stages=sub.stages, problems=dict(sub.problems),
+        unmeasurable=list(sub.unmeasurable),
+        initial_scores={n: sub.initial_scores.get(n, scores[n]) for n in names},
+        bone_status={n: "lost" if n in held else sub.bone_status.get(n, "ok") for n in names},
+        intensity=dict(sub.intensity), preferred_shift=dict(sub.preferred_shift),
+    )
+
+
+def hold_collapsed(
+    registrars: HeldRegistrars,
+    frame: TrackedFrame,
+    verdicts: Verdicts,
+    references: Mapping[str, float | None],
+    held: dict[str, str],
+    *,
+    classify_frame: Callable[[TrackedFrame], Verdicts],
+) -> Verdicts:
+    """Hold collapsed bones at their predictions and register the others again (module doc).
+
+    Parameters
+    ----------
+    registrars : HeldRegistrars
+        Of the run's registrar.
+    frame : TrackedFrame
+        Its ``result`` is replaced by the registration with the bones held.
+    verdicts : dict
+        ``{bone: (BoneStatus, pose or None, score)}`` of the frame's status pass.
+    references : mapping of str to float or None
+        Each bone's reference score (the order in which collapsed bones are held: lowest
+        score over reference first).
+    held : dict
+        Filled with each held bone and the reason it failed.
+    classify_frame : callable
+        Applies the status rules to ``frame``.
+
+    Returns
+    -------
+    dict
+        The verdicts after holding; a held bone's is ``failed``, reason
+        :data:`HELD_REASON` and its first reason.
+    """
+    names = list(registrars.registrar.bones)
+
+    def ratio(name: str) -> float:
+        score, ref = verdicts[name][2], references.get(name)
+        score = score if np.isfinite(score) else float("-inf")
+        return score / ref if ref else score
+
+    while len(held) + 1 < len(names):
+        candidates = collapsed(verdicts, held)
+        if not candidates:
+            break
+        worst = min(candidates, key=lambda n: (ratio(n), names.index(n)))
+        held[worst] = verdicts[worst][0].reason
+        frame.result = register_holding(registrars, frame.prepared, frame.predicted,
+                                        tuple(n for n in names if n in held), frame=frame.k)
+        verdicts = classify_frame(frame)
+        for name, reason in held.items():
+            _, tf, score = verdicts[name]
+            verdicts[name] = (BoneStatus(FAILED, f"{HELD_REASON}: {reason}"), tf, score)
+    return verdicts
