@@ -10,8 +10,9 @@ Figures (issue 6 acceptance):
 - ``fast``: ``spine4-fast`` (6-10 mm, 5-8 deg between frames) tracked with template
   prediction, with constant velocity only (``--no-template``), from the previous frame's
   result (the paper's plain frame-by-frame registration), and with constant velocity
-  without the whole-bone search (``velocity-noshift``: the baseline of the large-motion
-  search, ``tracking.motion_search``); ``--fast-predictors`` picks the runs,
+  plus the whole-bone search (``velocity-shift``; plain ``velocity`` is its baseline, and
+  ``template`` runs the search by default: ``tracking.motion_search``);
+  ``--fast-predictors`` picks the runs (``-noshift``: the search off),
   ``--fast-frames`` a shorter trial. Failed frames and errors of each, same run.
 - seconds per frame of each run (wall time, this machine).
 
@@ -123,9 +124,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--skip-fast", action="store_true")
     parser.add_argument("--dynamic-predictors", default="template,velocity",
                         help="comma-separated predictors for the dynamic trial")
-    parser.add_argument("--fast-predictors", default="template,velocity,previous,velocity-noshift",
-                        help="comma-separated runs of the fast trial (-noshift: without the "
-                        "whole-bone search, the baseline of large motion)")
+    parser.add_argument("--fast-predictors", default="template,velocity,previous,velocity-shift",
+                        help="comma-separated runs of the fast trial (-shift: with the "
+                        "whole-bone search, [tracking] shift = true; -noshift: without)")
     parser.add_argument("--fast-frames", type=int, default=None,
                         help="simulate and track only this many frames of spine4-fast")
     args = parser.parse_args(argv)
@@ -160,8 +161,9 @@ def main(argv: list[str] | None = None) -> dict:
         folder = _trial("spine4-fast", args.binning, args.fast_frames, args.seed, args.fast)
         for run in args.fast_predictors.split(","):
             predictor, _, variant = run.partition("-")
-            res = _track(folder, work / f"{folder.name}-{run}", predictor,
-                         tracking={"shift": False} if variant == "noshift" else None)
+            shift = {"shift": True} if variant == "shift" else (
+                {"shift": False} if variant == "noshift" else None)
+            res = _track(folder, work / f"{folder.name}-{run}", predictor, tracking=shift)
             results[f"fast_{run.replace('-', '_')}"] = res
             _print_errors(f"spine4-fast, {run} prediction ({res['frames']} frames, "
                           f"{res['bone_frames_failed']} bone-frames failed, "

@@ -72,8 +72,12 @@ def test_search_range_follows_the_measured_motion(helpers):
 
 
 def test_shift_options_are_checked():
-    assert TrackingOptions().shift.shift is True
-    assert TrackingOptions.from_mapping({"shift": False}).shift.shift is False
+    default = TrackingOptions().shift
+    assert default.shift is None and default.applies("template")
+    assert not default.applies("velocity") and not default.applies("previous")
+    forced = TrackingOptions.from_mapping({"shift": True}).shift
+    assert forced.applies("velocity") and not forced.applies("previous")
+    assert not TrackingOptions.from_mapping({"shift": False}).shift.applies("template")
     assert TrackingOptions.from_mapping({"shift_first_mm": 20.0}).to_dict()["shift_first_mm"] == 20
     with pytest.raises(InputError, match="shift"):
         TrackingOptions.from_mapping({"shift_min_mm": -1.0})

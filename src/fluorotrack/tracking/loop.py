@@ -333,7 +333,7 @@ class Tracker:
             return tf_last, "previous", {}, None
         info: dict[str, Any] = {}
         plain = (guess, fallback)  # the template pose is compared with this one
-        if self.options.shift.shift:  # large motion: the guess moved to the whole bone
+        if self.options.shift.applies(self.options.predictor):  # large motion: whole bone
             guess, fallback = self._shift_guess(k, name, st, guess, fallback, images_k, info)
         if self.options.predictor == "velocity" or st.landmarks is None:
             return guess, fallback, info, None
