@@ -36,8 +36,8 @@ def test_only_score_failures_collapse():
                 "D": (BoneStatus(FAILED, "pose jump of 30.0 mm / 2.0 deg over 1 frame(s)"),
                       None, 0.5),
                 "E": (BoneStatus(OK), None, 0.6)}
-    assert collapsed(verdicts, {}) == ["A"]
-    assert collapsed(verdicts, {"A": "held"}) == []
+    assert collapsed(verdicts, {}) == ["A", "D"]
+    assert collapsed(verdicts, {"A": "held", "D": "held"}) == []
 
 
 def test_an_occluded_bone_is_held_and_its_neighbour_tracked(stacked, tmp_path):

@@ -8,16 +8,20 @@ opaque box over L1 in both views left T12 and L1 20-30 mm off and T11 7.8 mm off
 (``docs/tracking.md``), because the penetration penalty of the wandering bone dominates the
 frame's objective.
 
-:func:`hold_collapsed` therefore, after the frame's registration, status pass and
-recovery, takes the bone whose score collapsed most (status ``failed`` by the score rules:
-``S_i`` below ``min_score`` or below ``fail_ratio`` times its reference; the lowest ratio
-of score to reference first), fixes it at its prediction and registers the other bones
-again, from their predictions, without it (:class:`HeldRegistrars`: a registrar of the
-other bones, its own penalty pairs; the prepared frame is shared). The status rules are
-applied again; while another bone is still ``failed`` by the score rules it is held too,
-as long as one bone stays free. A held bone stays ``failed`` (no row in ``poses.csv``;
-the next frames predict it from its last good frames, scaled by the gap, and re-find it
-when it shows again: recovery's hypotheses); its reason says it was held.
+:func:`hold_collapsed` therefore, after the frame's registration and status pass and
+before recovery, looks at the bones made ``failed`` by the score rules (``S_i`` below
+``min_score`` or ``fail_ratio`` times its reference) or by the pose-jump rule (the
+registration ran away with it); one whose score **at its prediction** is also below
+``fail_ratio`` times its reference has nothing to be registered on (a bone lost by a bad
+prediction scores well somewhere near it and is left to recovery). The lowest such ratio
+first, it is fixed at its prediction and the other bones are registered again, from their
+predictions, without it (:class:`HeldRegistrars`: a registrar of the other bones, its own
+penalty pairs; the prepared frame is shared). The status rules are applied again; while
+another bone qualifies it is held too, as long as one bone stays free. A held bone stays
+``failed`` (no row in ``poses.csv``; the next frames predict it from its last good
+frames, scaled by the gap, and re-find it when it shows again: recovery's hypotheses for a
+returning bone); its reason says it was held. Recovery is not run in a frame with a held
+bone (it would register the held bone again).
 
 Everything is deterministic, so a resumed run holds exactly as an uninterrupted one.
 """
@@ -38,13 +42,22 @@ HELD_REASON = "held at its prediction"
 
 
 def collapsed(verdicts: Verdicts, held: Mapping[str, str]) -> list[str]:
-    """Bones not held yet whose status is ``failed`` by the score rules.
+    """Bones not held yet whose status is ``failed`` by the score or the pose-jump rules.
 
-    ``min_score`` or ``fail_ratio``: their reasons start with ``"score "``
-    (:func:`~.status.classify`).
+    Their reasons start with ``"score "`` (``min_score``, ``fail_ratio``) or ``"pose jump"``
+    (the registration ran away, :func:`~.status.classify`); other failures (no edges, no
+    finite pose) are not a bone's collapse.
     """
     return [n for n, (v, _, _) in verdicts.items()
-            if n not in held and v.status == FAILED and v.reason.startswith("score ")]
+            if n not in held and v.status == FAILED
+            and v.reason.startswith(("score ", "pose jump"))]
+
+
+def scores_at(registrar: Any, prepared: Any, poses: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """Return each bone's ``S_i`` at ``poses`` (one similarity term, its ROIs at ``poses``)."""
+    names = list(registrar.bones)
+    sim = registrar.similarity(prepared, [np.asarray(poses[n], np.float64) for n in names])
+    return {n: float(sim.score(i, np.asarray(poses[n], np.float64))) for i, n in enumerate(names)}
 
 
 class HeldRegistrars:
@@ -119,6 +132,7 @@ def hold_collapsed(
     held: dict[str, str],
     *,
     classify_frame: Callable[[TrackedFrame], Verdicts],
+    fail_ratio: float,
 ) -> Verdicts:
     """Hold collapsed bones at their predictions and register the others again (module doc).
 
@@ -131,12 +145,14 @@ def hold_collapsed(
     verdicts : dict
         ``{bone: (BoneStatus, pose or None, score)}`` of the frame's status pass.
     references : mapping of str to float or None
-        Each bone's reference score (the order in which collapsed bones are held: lowest
-        score over reference first).
+        Each bone's reference score: a bone is held only when its score at its prediction
+        is below ``fail_ratio`` times it (lowest ratio first).
     held : dict
         Filled with each held bone and the reason it failed.
     classify_frame : callable
         Applies the status rules to ``frame``.
+    fail_ratio : float
+        The status rules' ``fail_ratio``.
 
     Returns
     -------
@@ -145,14 +161,20 @@ def hold_collapsed(
         :data:`HELD_REASON` and its first reason.
     """
     names = list(registrars.registrar.bones)
+    at_prediction: dict[str, float] = {}
 
     def ratio(name: str) -> float:
-        score, ref = verdicts[name][2], references.get(name)
+        score, ref = at_prediction[name], references.get(name)
         score = score if np.isfinite(score) else float("-inf")
         return score / ref if ref else score
 
     while len(held) + 1 < len(names):
         candidates = collapsed(verdicts, held)
+        if candidates and not at_prediction:
+            at_prediction.update(scores_at(registrars.registrar, frame.prepared,
+                                           frame.predicted))
+        # only a bone whose score is collapsed at its prediction too: nothing to find there
+        candidates = [n for n in candidates if ratio(n) < fail_ratio]
         if not candidates:
             break
         worst = min(candidates, key=lambda n: (ratio(n), names.index(n)))

@@ -412,13 +412,6 @@ class Tracker:
         frame = TrackedFrame(k, prepared, edge_pixels, predicted, predictor, result)
         verdicts = self.classify_frame(frame, state)
         recovery: dict[str, dict[str, Any]] = {}
-        if self.options.recovery != "off" and self._has_edges(frame):
-            verdicts = recover_frame(
-                self.registrar, frame, {n: st.good for n, st in state.items()}, verdicts,
-                recovery, classify_frame=lambda f: self.classify_frame(f, state),
-                statuses=(FAILED,) if self.options.recovery == "failed" else (FAILED, LOW_SCORE),
-                returning=[n for n, st in state.items() if st.good and abs(k - st.good[-1][0]) > 1],
-            )
         held: dict[str, str] = {}
         before_hold = {n: v[0].status for n, v in verdicts.items()}
         if self.options.hold and self._has_edges(frame):
@@ -426,7 +419,15 @@ class Tracker:
             verdicts = hold_collapsed(
                 self._held, frame, verdicts,
                 {n: reference_score(st.history, n_ref) for n, st in state.items()}, held,
-                classify_frame=lambda f: self.classify_frame(f, state))
+                classify_frame=lambda f: self.classify_frame(f, state),
+                fail_ratio=self.options.status.fail_ratio)
+        if self.options.recovery != "off" and self._has_edges(frame) and not held:
+            verdicts = recover_frame(
+                self.registrar, frame, {n: st.good for n, st in state.items()}, verdicts,
+                recovery, classify_frame=lambda f: self.classify_frame(f, state),
+                statuses=(FAILED,) if self.options.recovery == "failed" else (FAILED, LOW_SCORE),
+                returning=[n for n, st in state.items() if st.good and abs(k - st.good[-1][0]) > 1],
+            )
         rows = [PoseRow(k, name, tf, {"score": score, "status": verdict.status,
                                       "predictor": frame.predictor[name]})
                 for name, (verdict, tf, score) in verdicts.items() if verdict.status != FAILED]
