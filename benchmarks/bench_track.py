@@ -10,8 +10,8 @@ Figures (issue 6 acceptance):
 - ``fast``: ``spine4-fast`` (6-10 mm, 5-8 deg between frames) tracked with template
   prediction, with constant velocity only (``--no-template``), from the previous frame's
   result (the paper's plain frame-by-frame registration), and with constant velocity
-  plus the whole-bone search (``velocity-shift``; plain ``velocity`` is its baseline, and
-  ``template`` runs the search by default: ``tracking.motion_search``);
+  plus the whole-bone search (``velocity-shift``, ``template-shift``: ``[tracking] shift =
+  true``, ``tracking.motion_search``; the plain runs are their baselines);
   ``--fast-predictors`` picks the runs (``-noshift``: the search off),
   ``--fast-frames`` a shorter trial. Failed frames and errors of each, same run.
 - seconds per frame of each run (wall time, this machine).
@@ -124,7 +124,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--skip-fast", action="store_true")
     parser.add_argument("--dynamic-predictors", default="template,velocity",
                         help="comma-separated predictors for the dynamic trial")
-    parser.add_argument("--fast-predictors", default="template,velocity,previous,velocity-shift",
+    parser.add_argument("--fast-predictors",
+                        default="template,velocity,previous,velocity-shift,template-shift",
                         help="comma-separated runs of the fast trial (-shift: with the "
                         "whole-bone search, [tracking] shift = true; -noshift: without)")
     parser.add_argument("--fast-frames", type=int, default=None,

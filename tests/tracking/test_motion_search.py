@@ -73,11 +73,9 @@ def test_search_range_follows_the_measured_motion(helpers):
 
 def test_shift_options_are_checked():
     default = TrackingOptions().shift
-    assert default.shift is None and default.applies("template")
-    assert not default.applies("velocity") and not default.applies("previous")
-    forced = TrackingOptions.from_mapping({"shift": True}).shift
-    assert forced.applies("velocity") and not forced.applies("previous")
-    assert not TrackingOptions.from_mapping({"shift": False}).shift.applies("template")
+    assert default.shift is False and not default.applies("template")
+    on = TrackingOptions.from_mapping({"shift": True}).shift
+    assert on.applies("template") and on.applies("velocity") and not on.applies("previous")
     assert TrackingOptions.from_mapping({"shift_first_mm": 20.0}).to_dict()["shift_first_mm"] == 20
     with pytest.raises(InputError, match="shift"):
         TrackingOptions.from_mapping({"shift_min_mm": -1.0})

@@ -274,10 +274,10 @@ class ShiftOptions:
 
     Attributes
     ----------
-    shift : bool or None
-        Search for the whole bone before the other predictors (module docstring): None,
-        the default, with the template predictor only (``velocity`` and ``previous`` stay
-        pure motion models); True also with ``velocity``; False never.
+    shift : bool
+        Search for the whole bone before the ``template`` and ``velocity`` predictors
+        (module docstring). Off by default: on ``spine4-fast`` at binning 8 it left fewer
+        bone-frames failed but the kept poses further off (``docs/tracking.md``).
     shift_min_mm : float
         Least search half-width, mm at the bone (per frame of gap); the search runs only
         when the bone's last good step was longer than this per frame (or unknown).
@@ -290,7 +290,7 @@ class ShiftOptions:
         by more than this (smaller corrections are the registration's).
     """
 
-    shift: bool | None = None
+    shift: bool = False
     shift_min_mm: float = 3.0
     shift_first_mm: float = 12.0
     shift_min_correlation: float = 0.7
@@ -298,12 +298,10 @@ class ShiftOptions:
 
     def applies(self, predictor: str) -> bool:
         """Whether the search runs for a run with this ``predictor``."""
-        if predictor == "previous":
-            return False
-        return predictor == "template" if self.shift is None else self.shift
+        return self.shift and predictor != "previous"
 
     def __post_init__(self) -> None:
-        if self.shift is not None and not isinstance(self.shift, bool):
+        if not isinstance(self.shift, bool):
             raise ValueError(f"shift must be true or false, got {self.shift!r}")
         if self.shift_min_mm <= 0 or self.shift_first_mm <= 0 or self.shift_apply_mm < 0:
             raise ValueError("shift_min_mm and shift_first_mm must be positive, "
