@@ -21,14 +21,17 @@ another bone qualifies it is held too, as long as one bone stays free. A held bo
 ``failed`` (no row in ``poses.csv``; the next frames predict it from its last good
 frames, scaled by the gap, and re-find it when it shows again: recovery's hypotheses for a
 returning bone); its reason says it was held. Recovery is not run in a frame with a held
-bone (it would register the held bone again).
+bone (it would register the held bone again). A **returning** bone (failed or held in the
+frame before) is not held before recovery: its prediction, from older frames, may be what
+is off, so recovery's hypotheses are tried first and it is held after them if it still
+qualifies.
 
 Everything is deterministic, so a resumed run holds exactly as an uninterrupted one.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -133,6 +136,7 @@ def hold_collapsed(
     *,
     classify_frame: Callable[[TrackedFrame], Verdicts],
     fail_ratio: float,
+    exclude: Sequence[str] = (),
 ) -> Verdicts:
     """Hold collapsed bones at their predictions and register the others again (module doc).
 
@@ -153,6 +157,8 @@ def hold_collapsed(
         Applies the status rules to ``frame``.
     fail_ratio : float
         The status rules' ``fail_ratio``.
+    exclude : sequence of str
+        Bones not to hold in this pass.
 
     Returns
     -------
@@ -174,7 +180,7 @@ def hold_collapsed(
             at_prediction.update(scores_at(registrars.registrar, frame.prepared,
                                            frame.predicted))
         # only a bone whose score is collapsed at its prediction too: nothing to find there
-        candidates = [n for n in candidates if ratio(n) < fail_ratio]
+        candidates = [n for n in candidates if n not in exclude and ratio(n) < fail_ratio]
         if not candidates:
             break
         worst = min(candidates, key=lambda n: (ratio(n), names.index(n)))

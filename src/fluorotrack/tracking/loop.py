@@ -414,20 +414,18 @@ class Tracker:
         recovery: dict[str, dict[str, Any]] = {}
         held: dict[str, str] = {}
         before_hold = {n: v[0].status for n, v in verdicts.items()}
-        if self.options.hold and self._has_edges(frame):
-            n_ref = self.options.status.reference_frames
-            verdicts = hold_collapsed(
-                self._held, frame, verdicts,
-                {n: reference_score(st.history, n_ref) for n, st in state.items()}, held,
-                classify_frame=lambda f: self.classify_frame(f, state),
-                fail_ratio=self.options.status.fail_ratio)
-        if self.options.recovery != "off" and self._has_edges(frame) and not held:
+        returning = [n for n, st in state.items() if st.good and abs(k - st.good[-1][0]) > 1]
+        edges = self._has_edges(frame)
+        if self.options.hold and edges:  # returning bones: recovery first, then held
+            verdicts = self._hold(frame, state, verdicts, held, returning)
+        if self.options.recovery != "off" and edges and not held:
             verdicts = recover_frame(
                 self.registrar, frame, {n: st.good for n, st in state.items()}, verdicts,
                 recovery, classify_frame=lambda f: self.classify_frame(f, state),
                 statuses=(FAILED,) if self.options.recovery == "failed" else (FAILED, LOW_SCORE),
-                returning=[n for n, st in state.items() if st.good and abs(k - st.good[-1][0]) > 1],
-            )
+                returning=returning)
+        if self.options.hold and edges and returning:
+            verdicts = self._hold(frame, state, verdicts, held, ())
         rows = [PoseRow(k, name, tf, {"score": score, "status": verdict.status,
                                       "predictor": frame.predictor[name]})
                 for name, (verdict, tf, score) in verdicts.items() if verdict.status != FAILED]
@@ -449,6 +447,16 @@ class Tracker:
         keep = {st.good[-1][0] for st in state.values() if st.good} | {k}
         self._keep_images(keep)
         return rows, rec
+
+    def _hold(self, frame: TrackedFrame, state: dict[str, _BoneState], verdicts: Any,
+              held: dict[str, str], exclude: Sequence[str]) -> Any:
+        """Hold collapsed bones at their predictions (:func:`~.hold.hold_collapsed`)."""
+        n_ref = self.options.status.reference_frames
+        return hold_collapsed(
+            self._held, frame, verdicts,
+            {n: reference_score(st.history, n_ref) for n, st in state.items()}, held,
+            classify_frame=lambda f: self.classify_frame(f, state),
+            fail_ratio=self.options.status.fail_ratio, exclude=exclude)
 
     def _record(self, frame: TrackedFrame, verdicts: Mapping[str, tuple[BoneStatus, Any, float]],
                 pred_info: Mapping[str, dict[str, Any]],
