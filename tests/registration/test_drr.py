@@ -209,6 +209,7 @@ def test_drr_recovers_pose_for_every_grey_level_mapping(
     assert res.scores["lump"] > res.initial_scores["lump"]
 
 
+@pytest.mark.parametrize("optimizer", ["fd", "analytic"])
 @pytest.mark.parametrize(
     ("options", "expected"),
     [
@@ -217,13 +218,13 @@ def test_drr_recovers_pose_for_every_grey_level_mapping(
     ],
 )
 def test_drr_levels_follow_the_step_schedule(phantoms, drr_cameras, lump, lump_volume,
-                                             options, expected):
+                                             options, expected, optimizer):
     """Steps of at least ``drr_coarse_step_mm`` run on the coarse level, those of at most
     ``drr_final_step_mm`` on the final level when it is on, the rest on the fine level
-    (recorded per stage in ``stages``); the pose is still found."""
+    (recorded per stage in ``stages``), with either optimizer; the pose is still found."""
     images = render_frames(phantoms, drr_cameras, {"lump": lump}, {"lump": np.eye(4)}, seed=3)
     res, _ = _register(phantoms, drr_cameras, {"lump": lump}, {"lump": lump_volume}, images,
-                       seed=5, **options)
+                       seed=5, optimizer=optimizer, **options)
     levels = {st["step"]: st["drr_level"] for st in res.stages}
     assert levels == dict(zip((2.0, 1.0, 0.5, 0.25), expected, strict=True)), levels
     t, r = _errors(res.poses["lump"], lump.centroid)

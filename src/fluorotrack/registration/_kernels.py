@@ -55,6 +55,29 @@ def chain_lengths(edges: np.ndarray, n_nodes: int, lengths: np.ndarray) -> np.nd
     return out
 
 
+@numba.njit(cache=True, inline="always")
+def triangle_bounds(ax: float, ay: float, bx: float, by: float, cx: float, cy: float,
+                    width: int, height: int) -> tuple[float, float, int, int, int, int]:
+    """Return the set-up of one projected triangle for the rasterisers (ROI pixels).
+
+    Returns ``(sign, inv, i0, i1, j0, j1)``: ``sign`` +1 for a clockwise triangle (in (u, v)
+    with v down), -1 counter-clockwise, 0 for a degenerate one (zero area: skip it);
+    ``inv`` = 1 / twice the signed area (the barycentric weights' scale); the pixel columns
+    ``i0..i1`` and rows ``j0..j1`` whose centres can lie inside, clipped to the ROI (empty
+    when ``i1 < i0`` or ``j1 < j0``). :func:`path_length_image` and its adjoint
+    (:mod:`._pathlength_kernels`) share it, so both walk the same pixels.
+    """
+    area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    if area == 0.0:
+        return 0.0, 0.0, 0, -1, 0, -1
+    sign = 1.0 if area > 0 else -1.0
+    i0 = max(int(np.ceil(min(ax, bx, cx))), 0)
+    i1 = min(int(np.floor(max(ax, bx, cx))), width - 1)
+    j0 = max(int(np.ceil(min(ay, by, cy))), 0)
+    j1 = min(int(np.floor(max(ay, by, cy))), height - 1)
+    return sign, 1.0 / area, i0, i1, j0, j1
+
+
 @numba.njit(cache=True)
 def path_length_image(
     tri_uv: np.ndarray, tri_depth: np.ndarray, x0: int, y0: int, out: np.ndarray
@@ -86,15 +109,9 @@ def path_length_image(
         by = tri_uv[m, 1, 1] - y0
         cx = tri_uv[m, 2, 0] - x0
         cy = tri_uv[m, 2, 1] - y0
-        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if area == 0.0:
+        sign, inv, i0, i1, j0, j1 = triangle_bounds(ax, ay, bx, by, cx, cy, width, height)
+        if sign == 0.0:
             continue
-        sign = 1.0 if area > 0 else -1.0
-        inv = 1.0 / area
-        i0 = max(int(np.ceil(min(ax, bx, cx))), 0)
-        i1 = min(int(np.floor(max(ax, bx, cx))), width - 1)
-        j0 = max(int(np.ceil(min(ay, by, cy))), 0)
-        j1 = min(int(np.floor(max(ay, by, cy))), height - 1)
         da = tri_depth[m, 0]
         db = tri_depth[m, 1]
         dc = tri_depth[m, 2]

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from fluorotrack.registration._kernels import triangle_bounds
+
 
 @numba.njit(cache=True)
 def path_length_adjoint(
@@ -54,16 +56,8 @@ def path_length_adjoint(
         by = uv[ib, 1] - y0
         cx = uv[ic, 0] - x0
         cy = uv[ic, 1] - y0
-        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        if area == 0.0:
-            continue
-        sign = 1.0 if area > 0 else -1.0
-        inv = 1.0 / area
-        i0 = max(int(np.ceil(min(ax, bx, cx))), 0)
-        i1 = min(int(np.floor(max(ax, bx, cx))), width - 1)
-        j0 = max(int(np.ceil(min(ay, by, cy))), 0)
-        j1 = min(int(np.floor(max(ay, by, cy))), height - 1)
-        if i1 < i0 or j1 < j0:
+        sign, inv, i0, i1, j0, j1 = triangle_bounds(ax, ay, bx, by, cx, cy, width, height)
+        if sign == 0.0 or i1 < i0 or j1 < j0:
             continue
         sa = 0.0
         sb = 0.0

@@ -52,6 +52,7 @@ import numba
 import numpy as np
 
 from fluorotrack.registration.contours import Roi
+from fluorotrack.registration.drr_render import cell_values, project_point, splat_cell, splat_point
 from fluorotrack.registration.drr_similarity import DrrSimilarity
 
 #: Point blocks of the numba kernels (fixed, so results do not depend on the threads).
@@ -60,29 +61,22 @@ BLOCKS = 8
 
 @numba.njit(cache=True, parallel=True)
 def _splat_blocks(points, weights, M, area, x0, y0, out):  # noqa: ANN001, ANN202
-    """Bilinear splat of world-from-model ``M`` points into ``out[block]`` (BLOCKS, H, W)."""
+    """Bilinear splat of world-from-model ``M`` points into ``out[block]`` (BLOCKS, H, W).
+
+    The renderer's projection and edge rule (:func:`~.drr_render.splat_cell`).
+    """
     nb, h, w = out.shape
     n = points.shape[0]
     chunk = (n + nb - 1) // nb
     for b in numba.prange(nb):
+        canvas = out[b]
         for k in range(b * chunk, min(n, (b + 1) * chunk)):
-            x, y, z = points[k, 0], points[k, 1], points[k, 2]
-            d = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+            u, v, d = project_point(M, points[k, 0], points[k, 1], points[k, 2], x0, y0)
             if d <= 1e-6:
                 continue
-            u = (M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]) / d - x0
-            v = (M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]) / d - y0
-            iu = int(np.floor(u))
-            iv = int(np.floor(v))
-            if iu < 0 or iv < 0 or iu + 1 >= w or iv + 1 >= h:
-                continue
-            fu = u - iu
-            fv = v - iv
-            a = weights[k] * area / (d * d)
-            out[b, iv, iu] += a * (1.0 - fu) * (1.0 - fv)
-            out[b, iv, iu + 1] += a * fu * (1.0 - fv)
-            out[b, iv + 1, iu] += a * (1.0 - fu) * fv
-            out[b, iv + 1, iu + 1] += a * fu * fv
+            iu, iv, fu, fv, hit = splat_cell(u, v, w, h)
+            if hit:
+                splat_point(canvas, iu, iv, fu, fv, weights[k] * area / (d * d))
 
 
 @numba.njit(cache=True, parallel=True)
@@ -91,7 +85,8 @@ def _gather_blocks(points, weights, M, P, R, t, centre, area, x0, y0, W, out):  
 
     ``M`` = P_depth @ pose (model points to ``[u z, v z, z]``), ``P`` = P_depth[:, :3] (its
     world-point Jacobian), ``R, t`` the pose (model to world), ``centre`` the rotation centre
-    (world), ``out`` (BLOCKS, 6).
+    (world), ``out`` (BLOCKS, 6). The splat's cells and edge rule (``W`` is 0 off the
+    canvas), so this is its exact adjoint.
     """
     nb = out.shape[0]
     h, w = W.shape
@@ -101,24 +96,16 @@ def _gather_blocks(points, weights, M, P, R, t, centre, area, x0, y0, W, out):  
         acc = np.zeros(6)
         for k in range(b * chunk, min(n, (b + 1) * chunk)):
             x, y, z = points[k, 0], points[k, 1], points[k, 2]
-            d = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+            u, v, d = project_point(M, x, y, z, x0, y0)
             if d <= 1e-6:
                 continue
-            uf = (M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]) / d
-            vf = (M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]) / d
-            u = uf - x0
-            v = vf - y0
-            iu = int(np.floor(u))
-            iv = int(np.floor(v))
-            if iu < 0 or iv < 0 or iu + 1 >= w or iv + 1 >= h:
+            iu, iv, fu, fv, hit = splat_cell(u, v, w, h)
+            if not hit:
                 continue
-            fu = u - iu
-            fv = v - iv
+            uf = u + x0
+            vf = v + y0
             a = weights[k] * area / (d * d)
-            w00 = W[iv, iu]
-            w01 = W[iv, iu + 1]
-            w10 = W[iv + 1, iu]
-            w11 = W[iv + 1, iu + 1]
+            w00, w01, w10, w11 = cell_values(W, iu, iv)
             bil = (w00 * (1.0 - fu) * (1.0 - fv) + w01 * fu * (1.0 - fv)
                    + w10 * (1.0 - fu) * fv + w11 * fu * fv)
             gu = a * ((w01 - w00) * (1.0 - fv) + (w11 - w10) * fv)
@@ -225,6 +212,7 @@ class _View:
         self.r0 = self.c0 = pad
         self.frame_parts: list[tuple[np.ndarray, np.ndarray, float]] = []
         self.context: list[np.ndarray] = []
+        self.last: tuple[bytes, list[np.ndarray]] | None = None  # (pose bytes, its parts)
 
 
 class DrrTerm:
@@ -317,11 +305,22 @@ class DrrTerm:
                 others = [(j, tf) for j, tf in enumerate(poses) if j != view.bone]
                 blurred = self._splat(view, others)
                 view.context = [_correlate(blurred, k) for k in self.filters]
+                view.last = None
 
     def _parts(self, view: _View, tf: np.ndarray) -> list[np.ndarray]:
+        """Return the model's filtered parts at ``tf``.
+
+        The last pose's parts are kept: the solver asks for the value and then for the
+        gradient at the same pose.
+        """
+        key = np.asarray(tf, dtype=np.float64).tobytes()
+        if view.last is not None and view.last[0] == key:
+            return view.last[1]
         blurred = self._splat(view, [(view.bone, tf)])
-        return [_correlate(blurred, k) + ctx for k, ctx in zip(self.filters, view.context,
-                                                                strict=True)]
+        parts = [_correlate(blurred, k) + ctx for k, ctx in zip(self.filters, view.context,
+                                                                 strict=True)]
+        view.last = (key, parts)
+        return parts
 
     def _score(self, view: _View, tf: np.ndarray, grad: bool
                ) -> tuple[float, list[np.ndarray] | None]:

@@ -42,34 +42,81 @@ from fluorotrack.registration import _kernels
 from fluorotrack.registration.contours import Roi, project
 
 
+@numba.njit(cache=True, inline="always")
+def project_point(M, x, y, z, x0, y0):  # noqa: ANN001, ANN202
+    """Project a model point through ``M`` (3x4, depth row): ``(u, v, d)``.
+
+    ``u, v`` in the pixels of a canvas whose pixel ``(0, 0)`` is the image's ``(x0, y0)``,
+    ``d`` the depth (mm); a point with ``d <= 1e-6`` is behind the source (``u, v`` = 0).
+    """
+    d = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+    if d <= 1e-6:
+        return 0.0, 0.0, d
+    u = (M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]) / d - x0
+    v = (M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]) / d - y0
+    return u, v, d
+
+
+@numba.njit(cache=True, inline="always")
+def splat_cell(u, v, w, h):  # noqa: ANN001, ANN202
+    """Return the bilinear cell ``(iu, iv, fu, fv, hit)`` of a point on a ``w x h`` canvas.
+
+    ``iu, iv`` its top-left pixel, ``fu, fv`` the fractions; ``hit`` is False when none of the
+    cell's four pixels lies on the canvas. The one edge rule of the renderer and of the
+    analytic gradient (:mod:`.drr_gradient`): a corner off the canvas is dropped, the others
+    kept.
+    """
+    iu = int(np.floor(u))
+    iv = int(np.floor(v))
+    hit = not (iu < -1 or iv < -1 or iu >= w or iv >= h)
+    return iu, iv, u - iu, v - iv, hit
+
+
+@numba.njit(cache=True, inline="always")
+def splat_point(out, iu, iv, fu, fv, a):  # noqa: ANN001, ANN202
+    """Add ``a`` bilinearly to the cell's pixels of ``out`` that lie on it."""
+    h, w = out.shape
+    if iv >= 0:
+        if iu >= 0:
+            out[iv, iu] += a * (1.0 - fu) * (1.0 - fv)
+        if iu + 1 < w:
+            out[iv, iu + 1] += a * fu * (1.0 - fv)
+    if iv + 1 < h:
+        if iu >= 0:
+            out[iv + 1, iu] += a * (1.0 - fu) * fv
+        if iu + 1 < w:
+            out[iv + 1, iu + 1] += a * fu * fv
+
+
+@numba.njit(cache=True, inline="always")
+def cell_values(W, iu, iv):  # noqa: ANN001, ANN202
+    """Return ``W`` at the cell's four pixels, 0 off the canvas (:func:`splat_point`'s)."""
+    h, w = W.shape
+    w00 = w01 = w10 = w11 = 0.0
+    if iv >= 0:
+        if iu >= 0:
+            w00 = W[iv, iu]
+        if iu + 1 < w:
+            w01 = W[iv, iu + 1]
+    if iv + 1 < h:
+        if iu >= 0:
+            w10 = W[iv + 1, iu]
+        if iu + 1 < w:
+            w11 = W[iv + 1, iu + 1]
+    return w00, w01, w10, w11
+
+
 @numba.njit(cache=True)
 def _splat(points, weights, M, area, x0, y0, out):  # noqa: ANN001, ANN202
     """Bilinear splat of weighted points through ``M`` (3x4, depth row) into ``out``."""
     h, w = out.shape
     for n in range(points.shape[0]):
-        x, y, z = points[n, 0], points[n, 1], points[n, 2]
-        d = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+        u, v, d = project_point(M, points[n, 0], points[n, 1], points[n, 2], x0, y0)
         if d <= 1e-6:
             continue
-        u = (M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]) / d - x0
-        v = (M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]) / d - y0
-        iu = int(np.floor(u))
-        iv = int(np.floor(v))
-        if iu < -1 or iv < -1 or iu >= w or iv >= h:
-            continue
-        fu = u - iu
-        fv = v - iv
-        a = weights[n] * area / (d * d)
-        if iv >= 0:
-            if iu >= 0:
-                out[iv, iu] += a * (1.0 - fu) * (1.0 - fv)
-            if iu + 1 < w:
-                out[iv, iu + 1] += a * fu * (1.0 - fv)
-        if iv + 1 < h:
-            if iu >= 0:
-                out[iv + 1, iu] += a * (1.0 - fu) * fv
-            if iu + 1 < w:
-                out[iv + 1, iu + 1] += a * fu * fv
+        iu, iv, fu, fv, hit = splat_cell(u, v, w, h)
+        if hit:
+            splat_point(out, iu, iv, fu, fv, weights[n] * area / (d * d))
 
 
 def depth_projection(camera: Camera) -> tuple[np.ndarray, float]:

@@ -60,6 +60,8 @@ class OptimizerResult:
         Why the finest step size stopped.
     stages : list of dict
         Per step size: ``step``, ``iterations``, ``fun``, ``message``.
+    inverse_hessian : (n, n) array or None
+        The BFGS inverse Hessian at the end of the last step size (None: no update yet).
     """
 
     x: np.ndarray
@@ -69,6 +71,7 @@ class OptimizerResult:
     converged: bool
     message: str
     stages: list[dict] = field(default_factory=list)
+    inverse_hessian: np.ndarray | None = None
 
 
 class _Counter:
@@ -139,6 +142,7 @@ def fd_bfgs(
     gradient: Callable[[np.ndarray], np.ndarray] | None = None,
     exact_block_fun: Callable[[np.ndarray, int], float] | None = None,
     exact_step: float = 0.01,
+    inverse_hessian: np.ndarray | None = None,
 ) -> OptimizerResult:
     """Minimise ``fun`` by BFGS restarted at each finite-difference step size.
 
@@ -175,6 +179,10 @@ def fd_bfgs(
         out of ``block_fun`` and differentiated with ``exact_step`` (module notes).
     exact_step : float, optional
         Finite-difference step of ``exact_block_fun`` (units of ``x``).
+    inverse_hessian : (n, n) array, optional
+        Start of the first step size's inverse Hessian (the curvature an earlier run
+        ended with, :attr:`OptimizerResult.inverse_hessian`) instead of the scaled identity;
+        a direction it gives that is not a descent direction resets it as usual.
 
     Returns
     -------
@@ -196,10 +204,12 @@ def fd_bfgs(
         counter.count += 1
         return np.asarray(gradient(x), dtype=np.float64)
 
+    carried = None if inverse_hessian is None else np.array(inverse_hessian, dtype=np.float64)
+    hess: np.ndarray | None = None
     for h in steps:
         g = grad_at(x, h)
-        hess: np.ndarray | None = None
-        fresh = True
+        hess, carried = carried, None
+        fresh = hess is None
         it = 0
         message = f"iteration limit ({max_iterations}) at step {h:g}"
         converged = False
@@ -261,5 +271,5 @@ def fd_bfgs(
         stages.append({"step": float(h), "iterations": it, "fun": f, "message": message})
     return OptimizerResult(
         x=x, fun=f, iterations=total_iterations, evaluations=counter.count,
-        converged=converged, message=message, stages=stages,
+        converged=converged, message=message, stages=stages, inverse_hessian=hess,
     )

@@ -171,8 +171,7 @@ class RegistrationOptions:
         most ``drr_final_step_mm`` (0: no final level, the fine level serves them).
     drr_final_step_mm : float
         Steps of at most this (mm) run on the final level. The coarse-step and final-level
-        settings serve the finite-difference solver (``optimizer = "fd"``); the analytic
-        solver keeps its coarse level for steps >= 1 mm and the fine level after.
+        settings serve both solvers (:func:`~.drr_levels.drr_level`).
     drr_sigma : float
         Gaussian blur of the DRRs and of the frame at the working level, px.
     drr_point_px : float

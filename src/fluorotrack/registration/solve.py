@@ -33,7 +33,7 @@ the similarity's regions of interest from the initial poses and runs
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import cv2
@@ -56,11 +56,10 @@ from fluorotrack.models.sdf import penetration_depth
 from fluorotrack.models.volume import Volume
 from fluorotrack.registration.bone_status import bone_status
 from fluorotrack.registration.contours import offset_bone
-from fluorotrack.registration.drr_gradient import DrrTerm
 from fluorotrack.registration.drr_levels import DrrLevels, drr_level, full_scale
 from fluorotrack.registration.drr_similarity import DrrSimilarity, SumSimilarity
+from fluorotrack.registration.drr_solve import preferred_shifts, register_drr
 from fluorotrack.registration.frame_problem import FrameProblem
-from fluorotrack.registration.objective import FrameObjective
 from fluorotrack.registration.optimizer import OptimizerResult, fd_bfgs
 from fluorotrack.registration.options import (  # noqa: F401  (re-exported)
     RECOMMENDED_SETTINGS,
@@ -69,11 +68,9 @@ from fluorotrack.registration.options import (  # noqa: F401  (re-exported)
 )
 from fluorotrack.registration.pathlength_solve import register_pathlength
 from fluorotrack.registration.penalty import PenetrationPenalty
-from fluorotrack.registration.penalty_gradient import PenaltyTerm
 from fluorotrack.registration.result import FrameResult, PreparedFrame
 from fluorotrack.registration.sanity import check_geometry, refuse_unmeasurable, result_problems
 from fluorotrack.registration.similarity import EdgeSimilarity, PathLengthSimilarity
-from fluorotrack.registration.solver import Level, PoseParameters, solve_levels
 
 
 def _setting(settings: Any, key: str) -> Any:
@@ -377,7 +374,7 @@ class FrameRegistrar:
                             (problem.objective(res.x), scores), frame=frame,
                             seconds=time.perf_counter() - start,
                             intensity=getattr(sim, "chosen_names", {}),
-                            shifts=_preferred_shifts(sim, tfs, list(self.bones), self.options))
+                            shifts=preferred_shifts(sim, tfs, list(self.bones), self.options))
 
     def _analytic_terms(self) -> list[bool]:
         """Per bone, whether its image term has an analytic gradient in these options."""
@@ -423,60 +420,10 @@ class FrameRegistrar:
 
     def _register_analytic(self, prepared: PreparedFrame, problem: FrameProblem, before: Any,
                            *, frame: int, start: float) -> FrameResult:
-        """BFGS on analytic gradients over the step schedule's levels (:mod:`.solver`).
-
-        The stages are the finite-difference path's: one per step of ``steps`` (plus
-        ``drr_context_rounds - 1`` repeats of the last), the coarse level while the step is
-        >= 1 mm, the neighbours' context updated at the start of each, the penalty as
-        ``penalty_stages`` says; the step only sets the first move's length.
-        """
+        """BFGS on analytic gradients (:mod:`.drr_solve`, :mod:`.pathlength_solve`)."""
         if self.options.similarity == "pathlength":
             return register_pathlength(self, prepared, problem, before, frame=frame, start=start)
-        opt = self.options
-        bones = list(self.bones.values())
-        centroids = [b.centroid for b in bones]
-        tf0 = problem.tf0
-        fine = self.similarity(prepared, tf0, context=False)
-        problem.set_similarity(fine)
-        terms = {False: DrrTerm(fine, centroids, tf0)}
-        penalty = PenaltyTerm(self.penalty, bones, problem.pairs, 2.0 * opt.mu) \
-            if problem.use_pen and problem.pairs else None
-
-        def objective(term: DrrTerm, penalised: bool) -> FrameObjective:
-            parts: list[tuple[float, Any]] = [(1.0, term)]
-            if penalised and penalty is not None:
-                parts.append((1.0, penalty))
-            return FrameObjective(parts, len(bones))
-
-        def levels() -> Iterator[Level]:
-            schedule = list(opt.steps) + [opt.steps[-1]] * (opt.drr_context_rounds - 1)
-            for k, h in enumerate(schedule):
-                coarse = h >= 1.0 and opt.drr_coarse_pixel_mm > 0
-                if coarse and True not in terms:
-                    terms[True] = DrrTerm(self.similarity(prepared, tf0, coarse=True,
-                                                          context=False), centroids, tf0)
-                penalised = opt.penalty_stages == "all" or k >= len(opt.steps) - 1
-                yield Level(f"{'coarse' if coarse else 'fine'} {h:g}",
-                            objective(terms[coarse], penalised), step=h,
-                            max_iterations=opt.max_iterations, ftol=opt.ftol, xtol=opt.xtol,
-                            max_step=opt.max_step, start=terms[coarse].set_context)
-
-        initial = (objective(terms[False], True).value(tf0), terms[False].camera_scores(tf0))
-        params = PoseParameters(tf0, np.array(problem.centres), problem.radius)
-        out = solve_levels(params, levels())
-        res = OptimizerResult(x=out.x, fun=-out.value, iterations=out.iterations,
-                              evaluations=out.evaluations, converged=out.converged,
-                              message=out.message, stages=out.stages)
-        tfs = params.poses(out.x)
-        terms[False].set_context(tfs)
-        shifts = {}
-        if opt.agree_mm > 0:
-            fine.set_context(tfs)
-            shifts = _preferred_shifts(fine, tfs, list(self.bones), opt)
-        final = (objective(terms[False], True).value(tfs), terms[False].camera_scores(tfs))
-        return self._result(problem, tfs, res, before, initial, final, frame=frame,
-                            seconds=time.perf_counter() - start,
-                            intensity=fine.chosen_names, shifts=shifts)
+        return register_drr(self, prepared, problem, before, frame=frame, start=start)
 
     def _result(self, problem: FrameProblem, tfs: list[np.ndarray], res: OptimizerResult,
                 before: Any, initial: tuple[float, list[dict[str, float]]],
@@ -515,21 +462,6 @@ class FrameRegistrar:
             initial_scores=start_scores, bone_status=status, intensity=intensity,
             preferred_shift={n: {c: list(v) for c, v in d.items()} for n, d in shifts.items()},
         )
-
-
-def _preferred_shifts(sim: Any, poses: list[np.ndarray], names: list[str],
-                      options: RegistrationOptions) -> dict[str, dict[str, tuple[float, float]]]:
-    """Per bone and camera, the image shift its ``drr`` term prefers (mm, gain); {} else.
-
-    Searched up to twice ``agree_mm`` (:mod:`.bone_status`, ``disagree``).
-    """
-    parts = [sim] if isinstance(sim, DrrSimilarity) else [
-        p for _, p in getattr(sim, "parts", []) if isinstance(p, DrrSimilarity)]
-    if not parts or options.agree_mm <= 0:
-        return {}
-    drr = parts[0]
-    return {n: drr.preferred_shifts_mm(i, poses[i], 2.0 * options.agree_mm)
-            for i, n in enumerate(names)}
 
 
 def registrar_from_trial(trial: Any, options: RegistrationOptions | None = None

@@ -126,7 +126,7 @@ class Level:
 
 
 def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
-                 x0: np.ndarray | None = None) -> SolveResult:
+                 x0: np.ndarray | None = None, carry_curvature: bool = False) -> SolveResult:
     """Maximise each level's objective in turn by BFGS on its gradient (module docstring).
 
     Parameters
@@ -138,6 +138,9 @@ def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
         a level's objective only when it is reached).
     x0 : (6 n,) array, optional
         Start (default: the initial poses, zeros).
+    carry_curvature : bool, optional
+        Start each level's BFGS from the inverse Hessian the previous level ended with
+        (False: a fresh, scaled identity per level).
 
     Returns
     -------
@@ -148,6 +151,7 @@ def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
     stages: list[dict] = []
     its = evals = 0
     converged, message, value = False, "no levels", float("nan")
+    hess = None
     for level in levels:
         if level.start is not None:
             level.start(params.poses(x))
@@ -162,12 +166,13 @@ def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
 
         res = fd_bfgs(fun, x, steps=(level.step,), gradient=grad, block_size=6,
                       max_iterations=level.max_iterations, ftol=level.ftol, xtol=level.xtol,
-                      max_step=level.max_step)
-        x, value = res.x, -float(res.fun)
+                      max_step=level.max_step,
+                      inverse_hessian=hess if carry_curvature else None)
+        x, value, hess = res.x, -float(res.fun), res.inverse_hessian
         its += res.iterations
         evals += res.evaluations
         converged, message = res.converged, f"{level.name}: {res.message}"
-        stages.append({"level": level.name, "iterations": res.iterations,
+        stages.append({"level": level.name, "step": level.step, "iterations": res.iterations,
                        "evaluations": res.evaluations, "fun": res.fun, "message": res.message})
     return SolveResult(x=x, value=value, iterations=its, evaluations=evals,
                        converged=converged, message=message, stages=stages)
