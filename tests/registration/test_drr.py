@@ -315,3 +315,7 @@ def test_default_uses_drr_only_when_every_bone_has_a_volume(tmp_path):
     assert recommended_settings(one) == RECOMMENDED_SETTINGS
     assert RECOMMENDED_WITH_VOLUMES["similarity"] == "drr"
     RegistrationOptions.from_mapping(RECOMMENDED_WITH_VOLUMES)  # valid settings
+    # solved on the analytic gradient where every bone has a volume, else by fd
+    assert RegistrationOptions.from_mapping(RECOMMENDED_WITH_VOLUMES).use_analytic([True, True])
+    assert not RegistrationOptions.from_mapping(RECOMMENDED_WITH_VOLUMES).use_analytic(
+        [True, False])

@@ -50,7 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--optimizer", choices=("analytic", "fd", "auto"), default=None,
         help="analytic: BFGS on analytic gradients (the drr similarity with every bone's "
         "volume); fd: BFGS on finite differences; auto: analytic where it applies (default: "
-        "the trial's [registration] optimizer, else fd)",
+        "the trial's [registration] optimizer, else auto in the drr default with volumes, "
+        "else fd)",
     )  # fmt: skip
     parser.add_argument(
         "--no-penalty", action="store_true", help="leave out the penetration penalty of Eq. 2"

@@ -40,7 +40,8 @@ class RegisterOptions:
         False leaves out the penetration penalty of Eq. 2.
     optimizer : str or None
         ``analytic``, ``fd`` or ``auto`` (analytic where every term of the objective has a
-        gradient); None: the trial's ``[registration] optimizer``, else ``fd``.
+        gradient); None: the trial's ``[registration] optimizer``, else the recommended
+        settings' (``auto`` where every bone has a volume), else ``fd``.
     overwrite : bool
         Replace the results already in the output folder (of register, track or another
         run); without it such a folder is refused (:class:`~fluorotrack.io.run_folder.RunFolder`).

@@ -7,7 +7,10 @@ finite-difference path's stages: one per step of ``steps`` (plus
 ``drr_context_rounds - 1`` repeats of the last), each on the level
 :func:`~.drr_levels.drr_level` names (coarse, fine or final), the neighbours' context
 renewed at the start of each, the penalty as ``penalty_stages`` says; the step sets only the
-first move's length.
+first move's length. Each level's BFGS starts from the inverse Hessian the previous one
+ended with (``carry_curvature``): with a fresh one the penalised last stage of the foreign
+trial's frame 0 made no step (docs/registration.md, "Measured: analytic with the final
+level").
 """
 
 from __future__ import annotations
@@ -98,7 +101,7 @@ def register_drr(registrar: Any, prepared: PreparedFrame, problem: FrameProblem,
 
     initial = (objective(terms["fine"], True).value(tf0), terms["fine"].camera_scores(tf0))
     params = PoseParameters(tf0, np.array(problem.centres), problem.radius)
-    out = solve_levels(params, levels())
+    out = solve_levels(params, levels(), carry_curvature=True)
     stages = [{**st, "drr_level": st["level"].split()[0]} for st in out.stages]
     res = OptimizerResult(x=out.x, fun=-out.value, iterations=out.iterations,
                           evaluations=out.evaluations, converged=out.converged,

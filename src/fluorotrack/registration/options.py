@@ -25,9 +25,10 @@ SIMILARITY_MODES = ("paper", "gaussian", "gradient", "pathlength", "drr")
 INTENSITY_MODES = ("log", "linear", "auto", "log-dark", "log-bright", "linear-dark",
                    "linear-bright")
 #: Optimisers: ``"analytic"`` (BFGS on analytic gradients, :mod:`.solver`), ``"fd"`` (BFGS
-#: on finite differences, :mod:`.optimizer`; the default: docs/registration.md, "Measured:
-#: analytic against fd"), ``"auto"``: analytic where every term of the objective has a
-#: gradient (:meth:`RegistrationOptions.analytic_problem`), else fd.
+#: on finite differences, :mod:`.optimizer`; the options' default), ``"auto"``: analytic
+#: where every term of the objective has a gradient
+#: (:meth:`RegistrationOptions.analytic_problem`), else fd (the default of ``register``
+#: with volumes, :data:`RECOMMENDED_WITH_VOLUMES`).
 OPTIMIZERS = ("auto", "analytic", "fd")
 
 #: Settings of ``fluorotrack register`` when neither ``--similarity`` nor the trial's
@@ -41,7 +42,9 @@ RECOMMENDED_SETTINGS: dict[str, Any] = {
     "penalty_tolerance_mm": 0.3,
 }
 #: The default when every bone of the trial has a CT volume (``[bones.NAME] volume``):
-#: the ``drr`` similarity (docs/registration.md, "Measured", chooses it).
+#: the ``drr`` similarity (docs/registration.md, "Measured", chooses it), solved on its
+#: analytic gradient where it has one (``auto``; docs/registration.md, "Measured: analytic
+#: with the final level").
 RECOMMENDED_WITH_VOLUMES: dict[str, Any] = {
     "similarity": "drr",
     "drr_point_px": 1.5,
@@ -50,6 +53,7 @@ RECOMMENDED_WITH_VOLUMES: dict[str, Any] = {
     "penalty_stages": "last",
     "penalty_tolerance_mm": 0.3,
     "penalty_relative": True,
+    "optimizer": "auto",
 }
 
 
