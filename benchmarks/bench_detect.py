@@ -217,7 +217,8 @@ def plant_trial(src: Path, dst: Path, *, blank: tuple[int, ...], occluded: str,
 
 def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded: str,
                   occluded_frames: tuple[int, ...], pad: int, predictor: str | None = None,
-                  recovery: str | None = None, shift: bool | None = None) -> dict:
+                  recovery: str | None = None, shift: bool | None = None,
+                  hold: bool | None = None) -> dict:
     """Track a planted copy of a trial; report what was flagged, recovered and lost."""
     from fluorotrack.evaluation.errors import compute_errors
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
@@ -231,7 +232,8 @@ def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded
         **(trial.options or {}).get("tracking", {}),
         **({"predictor": predictor} if predictor else {}),
         **({"recovery": recovery} if recovery else {}),
-        **({"shift": shift} if shift is not None else {})})
+        **({"shift": shift} if shift is not None else {}),
+        **({"hold": hold} if hold is not None else {})})
     out = planted / f"track-{options.predictor}-{options.recovery}"
     t0 = time.perf_counter()
     summary = Tracker(trial, options=options).run(
@@ -314,6 +316,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--recovery", default=None, help="of the planted run")
     parser.add_argument("--shift", choices=("on", "off"), default=None,
                         help="[tracking] shift of the planted run (default: unset)")
+    parser.add_argument("--hold", choices=("on", "off"), default=None,
+                        help="[tracking] hold of the planted run (default: unset, off)")
     args = parser.parse_args(argv)
     if args.smoke:  # the trial of bench_track's smoke run
         args.preset, args.binning, args.frames, args.reference = "spine4-fast", 16, 2, 1
@@ -331,7 +335,8 @@ def main(argv: list[str] | None = None) -> dict:
             blank=tuple(int(v) for v in args.blank.split(",")), occluded=args.occluded,
             occluded_frames=tuple(range(a, b)), pad=args.occluder_px,
             predictor=args.predictor, recovery=args.recovery,
-            shift=None if args.shift is None else args.shift == "on")
+            shift=None if args.shift is None else args.shift == "on",
+            hold=None if args.hold is None else args.hold == "on")
         print(json.dumps({k: v for k, v in result["planted_run"].items() if k != "errors"}),
               file=sys.stderr)
     print(f"\n{args.preset} (binning {args.binning}), {result['frames_judged']} frames judged",

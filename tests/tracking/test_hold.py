@@ -43,7 +43,8 @@ def test_only_score_failures_collapse():
 def test_an_occluded_bone_is_held_and_its_neighbour_tracked(stacked, tmp_path):
     folder, truth = stacked
     trial = load_trial(folder)
-    options = TrackingOptions.from_mapping({"predictor": "velocity"})  # one registration
+    # one registration per frame; holding is opt-in
+    options = TrackingOptions.from_mapping({"predictor": "velocity", "hold": True})
     summary = Tracker(trial, options=options).run(tmp_path / "run", frame_order(0, 5))
     recs = {r["frame"]: r for r in _records(tmp_path / "run")}
     for k in OCCLUDED:

@@ -56,7 +56,8 @@ class TrackingOptions:
         :mod:`fluorotrack.tracking.motion_search`).
     hold : bool
         Hold a bone whose score collapsed at its prediction and register the others again
-        without it (:mod:`fluorotrack.tracking.hold`).
+        without it (:mod:`fluorotrack.tracking.hold`); off by default (it also holds bones
+        that are not occluded: docs/tracking.md).
     """
 
     predictor: str = "template"
@@ -65,7 +66,7 @@ class TrackingOptions:
     status: StatusRules = field(default_factory=StatusRules)
     recovery: str = "failed"
     shift: ShiftOptions = field(default_factory=ShiftOptions)
-    hold: bool = True
+    hold: bool = False
 
     def __post_init__(self) -> None:
         if self.recovery not in RECOVERY_MODES:
