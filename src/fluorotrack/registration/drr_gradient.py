@@ -52,7 +52,7 @@ import numba
 import numpy as np
 
 from fluorotrack.registration.contours import Roi
-from fluorotrack.registration.drr_render import cell_values, project_point, splat_cell, splat_point
+from fluorotrack.registration.drr_render import _splat, cell_values, project_point, splat_cell
 from fluorotrack.registration.drr_similarity import DrrSimilarity
 
 #: Point blocks of the numba kernels (fixed, so results do not depend on the threads).
@@ -63,20 +63,14 @@ BLOCKS = 8
 def _splat_blocks(points, weights, M, area, x0, y0, out):  # noqa: ANN001, ANN202
     """Bilinear splat of world-from-model ``M`` points into ``out[block]`` (BLOCKS, H, W).
 
-    The renderer's projection and edge rule (:func:`~.drr_render.splat_cell`).
+    Each block is the renderer's own splat (:func:`~.drr_render._splat`) of its share of points.
     """
-    nb, h, w = out.shape
+    nb = out.shape[0]
     n = points.shape[0]
     chunk = (n + nb - 1) // nb
     for b in numba.prange(nb):
-        canvas = out[b]
-        for k in range(b * chunk, min(n, (b + 1) * chunk)):
-            u, v, d = project_point(M, points[k, 0], points[k, 1], points[k, 2], x0, y0)
-            if d <= 1e-6:
-                continue
-            iu, iv, fu, fv, hit = splat_cell(u, v, w, h)
-            if hit:
-                splat_point(canvas, iu, iv, fu, fv, weights[k] * area / (d * d))
+        lo, hi = b * chunk, min(n, (b + 1) * chunk)
+        _splat(points[lo:hi], weights[lo:hi], M, area, x0, y0, out[b])
 
 
 @numba.njit(cache=True, parallel=True)
