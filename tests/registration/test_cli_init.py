@@ -52,6 +52,10 @@ def test_init_writes_poses_for_initial_and_overlays(unposed_trial, lump, tmp_pat
     assert 0.0 <= rows[0].extra["confidence"] <= 1.0
     assert _error_mm(rows[0].tf_world_bone, truth, lump.centroid) < 0.3
     assert (out / "overlays" / "overlay_0000.png").stat().st_size > 1000
+    search = json.loads((out / "frames.jsonl").read_text().splitlines()[0])["search"]
+    # the cone's share of 3000 samples and the local orientations, of which 4 are kept
+    assert search["candidates_kept"] == 4
+    assert search["orientations_scanned"] > 50
     # register accepts the file as --initial
     assert main(["register", str(root), "-o", str(tmp_path / "reg"), "--initial",
                  str(out / "poses.csv")]) == 0

@@ -168,10 +168,14 @@ def test_local_orientations_come_closer_to_the_truth_than_the_sample(phantoms, c
 
     plain = scan_orientations(views, group, reference,
                               InitOptions(orientation_deg=0.0, local_seeds=0))
+    assert plain.orientations == 1
+    plain = plain.candidates
     assert abs(angle(plain[0].tf_world_group) - 7.0) < 1e-6
     local = scan_orientations(views, group, reference,
                               InitOptions(orientation_deg=0.0, local_seeds=1,
                                           local_step_deg=4.0))
+    assert local.orientations == 1 + 26 + 26  # the sample, then 26 around it twice
+    local = local.candidates
     assert angle(local[0].tf_world_group) < 3.0
     d = np.linalg.norm(group.centre_world(local[0].tf_world_group)
                        - group.centre_world(truth))

@@ -366,7 +366,7 @@ def coarse_views(registrar: object, images: Mapping[str, np.ndarray], cameras: M
         att = registrar.attenuation_image(c, images[c])  # type: ignore[attr-defined]
         # the registration's own check and trapezoid correction of the raw frame, whose
         # intensifier surround exposed_field finds as the drr registration does
-        raw = registrar._checked(c, images[c])  # type: ignore[attr-defined]
+        raw = registrar.checked_frame(c, images[c])  # type: ignore[attr-defined]
         field = exposed_field(raw, full_scale=full_scale(images[c]))
         erode = int(round(mask_mm / mm_per_px)) if mask_mm >= 0 else -1
         area = 2.0 * np.pi * (group_radius_mm / mm_per_px) ** 2

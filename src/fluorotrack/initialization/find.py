@@ -198,7 +198,8 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     centre = group.centre_world(reference)
     coarse = coarse_views(registrar, images, cameras, centre, options.coarse_mm,
                           mask_mm=options.mask_mm, group_radius_mm=group.radius)
-    found = scan_orientations(coarse, group, reference, options)
+    scan = scan_orientations(coarse, group, reference, options)
+    found = scan.candidates
     if not found:
         raise InputError("init: the group projects outside the images at every orientation")
     t1 = time.perf_counter()
@@ -226,7 +227,8 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     bones = refine_bones(fine, group, best.tf_world_group, 2.0 * options.fine_mm, options)
     t4 = time.perf_counter()
     record = {
-        "orientations": sum(c.evaluations > 0 for c in found),
+        "orientations_scanned": scan.orientations,
+        "candidates_kept": len(found),
         "scan_scores": [c.score for c in found],
         "coarse_scores": [c.score for c in refined],
         "fine_scores": [c.score for c in finals],

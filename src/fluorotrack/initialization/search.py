@@ -348,7 +348,7 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 def local_orientations(view_list: Sequence[CoarseView], group: BoneGroup,
                        found: Sequence[Candidate], centre: np.ndarray, options: InitOptions
-                       ) -> list[Candidate]:
+                       ) -> tuple[list[Candidate], int]:
     """Sample the orientations around the scan's best candidates again, finer.
 
     The scan's orientations are about 10 deg apart within a 45 deg cone of 4000 samples; the
@@ -359,9 +359,10 @@ def local_orientations(view_list: Sequence[CoarseView], group: BoneGroup,
     are each turned to their 26 neighbours on a grid of rotation vectors
     ``local_step_deg`` apart, the translation searched anew at each, and the best of all
     each seed's best new one turned again to its 26 neighbours at half the spacing.
+    Returns the candidates found and the number of orientations scanned.
     """
     if options.local_seeds <= 0 or not found:
-        return []
+        return [], 0
     seeds: list[np.ndarray] = []
     for cand in sorted(found, key=lambda c: -c.score):
         rot = cand.tf_world_group[:3, :3]
@@ -370,18 +371,20 @@ def local_orientations(view_list: Sequence[CoarseView], group: BoneGroup,
         if len(seeds) >= options.local_seeds:
             break
     out: list[Candidate] = []
+    scanned = 0
     step = float(options.local_step_deg)
     for _ in range(2):
         turns = _grid_neighbours(step)
         next_seeds = []
         for seed in seeds:
             new = _scan(view_list, group, [t @ seed for t in turns], centre, options)
+            scanned += len(turns)
             out.extend(new)
             if new:
                 next_seeds.append(max(new, key=lambda c: c.score).tf_world_group[:3, :3])
         seeds = next_seeds
         step *= 0.5
-    return out
+    return out, scanned
 
 
 def _select(found: Sequence[Candidate], group: BoneGroup, options: InitOptions
@@ -401,8 +404,25 @@ def _select(found: Sequence[Candidate], group: BoneGroup, options: InitOptions
     return kept
 
 
+@dataclass
+class Scan:
+    """What :func:`scan_orientations` found.
+
+    Attributes
+    ----------
+    candidates : list of Candidate
+        The kept candidates, best first (at most ``options.candidates``).
+    orientations : int
+        Orientations whose translation was searched: the sample's share of the cone plus
+        the local orientations around the best (:func:`local_orientations`).
+    """
+
+    candidates: list[Candidate]
+    orientations: int
+
+
 def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
-                      reference: np.ndarray, options: InitOptions) -> list[Candidate]:
+                      reference: np.ndarray, options: InitOptions) -> Scan:
     """Scan (steps 1-2): sampled orientations with their best positions, best first (distinct).
 
     Parameters
@@ -418,19 +438,20 @@ def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
 
     Returns
     -------
-    list of Candidate
-        At most ``options.candidates``, no two within 10 mm and 15 deg of each other and at
-        most ``options.per_position`` with centres within 10 mm; the orientations of the
-        sample and those of :func:`local_orientations` around the best of them.
+    Scan
+        Its candidates: at most ``options.candidates``, no two within 10 mm and 15 deg of
+        each other and at most ``options.per_position`` with centres within 10 mm; the
+        orientations of the sample and those of :func:`local_orientations` around the best
+        of them. Its ``orientations``: how many were scanned.
     """
     view_list = list(views.values())
     if len(view_list) < 2:
         raise InputError("init: the search needs at least two camera views")
     centre = group.centre_world(reference)
-    found = _scan(view_list, group, [rot @ reference[:3, :3]
-                                     for rot in orientation_samples(options)], centre, options)
-    found += local_orientations(view_list, group, found, centre, options)
-    return _select(found, group, options)
+    rotations = [rot @ reference[:3, :3] for rot in orientation_samples(options)]
+    found = _scan(view_list, group, rotations, centre, options)
+    local, local_scanned = local_orientations(view_list, group, found, centre, options)
+    return Scan(_select(found + local, group, options), len(rotations) + local_scanned)
 
 
 def group_score(views: Mapping[str, CoarseView], group: BoneGroup, tf: np.ndarray,

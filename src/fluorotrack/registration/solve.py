@@ -147,7 +147,22 @@ class FrameRegistrar:
         high = self.options.canny_high if high is None else float(high)
         return low, high
 
-    def _checked(self, cam: str, image: np.ndarray) -> np.ndarray:
+    def checked_frame(self, cam: str, image: np.ndarray) -> np.ndarray:
+        """One camera's raw frame, its size checked, trapezoid-corrected (no other change).
+
+        Parameters
+        ----------
+        cam : str
+            Camera name.
+        image : (H, W) array
+            The raw frame of that camera.
+
+        Returns
+        -------
+        (H, W) ndarray
+            What every image of the registration is computed from (InputError for a wrong
+            shape).
+        """
         camera = self.cameras[cam]
         image = np.asarray(image)
         if image.ndim != 2:
@@ -164,11 +179,12 @@ class FrameRegistrar:
 
     def gradient_image(self, cam: str, image: np.ndarray) -> np.ndarray:
         """Gradient magnitude of a frame (trapezoid, 0..255 window, Gaussian, Sobel)."""
-        return gradient_magnitude(self._checked(cam, image), sigma=self.options.gaussian_sigma)
+        return gradient_magnitude(self.checked_frame(cam, image),
+                                  sigma=self.options.gaussian_sigma)
 
     def attenuation_image(self, cam: str, image: np.ndarray) -> np.ndarray:
         """Negated frame on the 0..255 window, blurred by ``gaussian_sigma`` (bone bright)."""
-        work = -to_8bit_float(self._checked(cam, image))
+        work = -to_8bit_float(self.checked_frame(cam, image))
         sigma = self.options.gaussian_sigma
         if sigma > 0:
             work = cv2.GaussianBlur(work, (0, 0), sigmaX=sigma, sigmaY=sigma)
@@ -177,7 +193,7 @@ class FrameRegistrar:
     def edge_image(self, cam: str, image: np.ndarray) -> np.ndarray:
         """Edge image ``F`` of one camera's raw frame (trapezoid, Gaussian, Canny, filter)."""
         camera = self.cameras[cam]
-        image = self._checked(cam, image)
+        image = self.checked_frame(cam, image)
         low, high = self._thresholds(cam)
         min_edge = self.options.min_edge_px
         if min_edge is None:
@@ -214,7 +230,7 @@ class FrameRegistrar:
             attenuation = {c: self.attenuation_image(c, images[c]) for c in self.cameras}
         frames = scales = fields = None
         if self.options.similarity == "drr":
-            frames = {c: self._checked(c, images[c]) for c in self.cameras}
+            frames = {c: self.checked_frame(c, images[c]) for c in self.cameras}
             scales = {c: full_scale(images[c]) for c in self.cameras}
             fields = {c: exposed_field(frames[c], full_scale=scales[c]) for c in self.cameras}
         prepared = PreparedFrame(
