@@ -79,6 +79,22 @@ def test_solve_levels_reaches_the_maximum() -> None:
         assert np.abs(tf - expected).max() < 1e-5
 
 
+def test_fixed_bones_have_no_parameters_and_keep_their_pose() -> None:
+    term, full, truth = _problem(4)
+    params = PoseParameters(full.initial, full.centres, full.radius, free=[1])
+    assert params.size == 6
+    out = solve_levels(params, [Level("a", term, step=2.0, ftol=1e-14, xtol=1e-9,
+                                      max_iterations=200)])
+    poses = params.poses(out.x)
+    assert poses[0] is full.initial[0]  # the fixed bone's pose itself, not a recomputation
+    assert np.abs(poses[1] - truth[1]).max() < 1e-5  # the free one reaches its optimum
+    x = np.random.default_rng(4).normal(scale=[2, 2, 2, 8, 8, 8])
+    grad = params.chain(x, term.value_and_grad(params.poses(x))[1])
+    numeric = np.array([(term.value(params.poses(x + e)) - term.value(params.poses(x - e)))
+                        / 2e-5 for e in 1e-5 * np.eye(6)])
+    assert np.allclose(grad, numeric, rtol=1e-5, atol=1e-6 * np.abs(numeric).max())
+
+
 def test_optimizer_option() -> None:
     assert not RegistrationOptions(similarity="drr").use_analytic([True])  # default fd
     drr = RegistrationOptions(similarity="drr", optimizer="auto")

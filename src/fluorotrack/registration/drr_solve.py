@@ -100,7 +100,7 @@ def register_drr(registrar: Any, prepared: PreparedFrame, problem: FrameProblem,
                         max_step=opt.max_step, start=terms[level].set_context)
 
     initial = (objective(terms["fine"], True).value(tf0), terms["fine"].camera_scores(tf0))
-    params = PoseParameters(tf0, np.array(problem.centres), problem.radius)
+    params = PoseParameters(tf0, np.array(problem.centres), problem.radius, problem.free)
     out = solve_levels(params, levels(), carry_curvature=True)
     stages = [{**st, "drr_level": st["level"].split()[0]} for st in out.stages]
     res = OptimizerResult(x=out.x, fun=-out.value, iterations=out.iterations,

@@ -5,10 +5,18 @@ bone's radius of gyration (:mod:`.solve`, "Parameters"); :class:`FrameProblem` m
 poses and evaluates Eq. (2), ``I = sum_i S_i - 2 mu sum_pairs D_ab``, with the similarity
 it currently holds (``current``; the finite-difference path switches levels by replacing
 it) and, for :func:`~.optimizer.fd_bfgs`, the part of ``-I`` that one bone moves.
+
+**Fixed bones** (``fixed``: indices into the registrar's bones) have no parameters: ``x``
+holds six per free bone only, in the registrar's order, and a fixed bone stays exactly at
+its initial pose. It still enters the objective: its own ``S_i`` (constant, or through the
+``drr`` context, where it is rendered with the others) and the penetration penalty of
+its pairs with free bones, so a free bone cannot be pushed into it. Pairs of two fixed
+bones are constant and left out.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -25,9 +33,12 @@ class FrameProblem:
         Supplies the bones, their radii, the options, the penalty and the pair test.
     tf0 : list of (4, 4) arrays
         Initial poses, in the registrar's bone order.
+    fixed : sequence of int, optional
+        Bones (indices) held at their initial poses (module docstring).
     """
 
-    def __init__(self, registrar: Any, tf0: list[np.ndarray]) -> None:
+    def __init__(self, registrar: Any, tf0: list[np.ndarray], fixed: Sequence[int] = ()
+                 ) -> None:
         self.registrar = registrar
         self.tf0 = tf0
         self.bones = list(registrar.bones.values())
@@ -41,27 +52,37 @@ class FrameProblem:
         self.current: Any = None
         self.pairs: list[tuple[int, int]] = []
         self.partners: dict[int, list[tuple[int, int]]] = {i: [] for i in range(len(tf0))}
-        self.x0 = np.zeros(6 * len(tf0))
+        self.fixed = tuple(sorted({int(i) for i in fixed}))
+        #: The bones with parameters, in order: block ``b`` of ``x`` is bone ``free[b]``.
+        self.free = [i for i in range(len(tf0)) if i not in self.fixed]
+        self.x0 = np.zeros(6 * len(self.free))
 
     def set_similarity(self, sim: Any) -> None:
         """Use ``sim`` and take the penalty's pairs from its ROIs."""
         self.current = sim
-        self.pairs = self.registrar._pairs(sim, self.tf0) if self.use_pen else []
+        pairs = self.registrar._pairs(sim, self.tf0) if self.use_pen and self.free else []
+        self.pairs = [(a, b) for a, b in pairs if a not in self.fixed or b not in self.fixed]
         for a, b in self.pairs:
             self.partners[a].append((a, b))
             self.partners[b].append((a, b))
 
     def poses_of(self, x: np.ndarray, only: int | None = None) -> list[np.ndarray | None]:
-        """Poses at ``x``; with ``only``, None for bones that do not touch bone ``only``."""
-        out: list[np.ndarray | None] = []
-        for i, blk in enumerate(x.reshape(-1, 6)):
+        """Poses of every bone at ``x``; with ``only`` (a bone), None for bones not touching it.
+
+        A fixed bone's pose is its initial pose itself.
+        """
+        out: list[np.ndarray | None] = list(self.tf0)
+        blocks = np.asarray(x).reshape(-1, 6)
+        for i in range(len(self.tf0)):
             if only is not None and only != i and not any(
                 i in pair for pair in self.partners[only]
             ):
-                out.append(None)
+                out[i] = None
+        for blk, i in zip(blocks, self.free, strict=True):
+            if out[i] is None:
                 continue
             prm = np.concatenate([blk[:3], blk[3:] / self.radius[i]])
-            out.append(compose(params_to_transform(prm, self.centres[i]), self.tf0[i]))
+            out[i] = compose(params_to_transform(prm, self.centres[i]), self.tf0[i])
         return out
 
     def _depth(self, tfs: list, a: int, b: int) -> float:
@@ -79,21 +100,27 @@ class FrameProblem:
         """``-I`` (minimised by :func:`~.optimizer.fd_bfgs`)."""
         return -self.objective(x)
 
-    def block_objective(self, x: np.ndarray, i: int) -> float:
-        """``-(S_i - penalty of bone i's pairs)``: the part of ``-I`` that bone ``i`` moves."""
+    def block_objective(self, x: np.ndarray, block: int) -> float:
+        """``-(S_i - penalty of bone i's pairs)``: the part of ``-I`` that bone ``i`` moves.
+
+        ``block`` indexes the free bones: bone ``i = free[block]``.
+        """
+        i = self.free[block]
         tfs = self.poses_of(x, only=i)
         value = self.current.score(i, tfs[i])
         if self.penalised:
             value -= 2.0 * self.mu * sum(self._depth(tfs, a, b) for a, b in self.partners[i])
         return -value
 
-    def image_block_objective(self, x: np.ndarray, i: int) -> float:
+    def image_block_objective(self, x: np.ndarray, block: int) -> float:
         """``-S_i``: the image part of :meth:`block_objective`."""
+        i = self.free[block]
         return -self.current.score(i, self.poses_of(x, only=i)[i])
 
-    def block_penalty(self, x: np.ndarray, i: int) -> float:
+    def block_penalty(self, x: np.ndarray, block: int) -> float:
         """Return the penalty part of :meth:`block_objective` (0 while not penalised)."""
         if not self.penalised:
             return 0.0
+        i = self.free[block]
         tfs = self.poses_of(x, only=i)
         return 2.0 * self.mu * sum(self._depth(tfs, a, b) for a, b in self.partners[i])

@@ -75,7 +75,7 @@ def register_pathlength(registrar: Any, prepared: PreparedFrame, problem: FrameP
 
     full = objective(True)
     initial = (full.value(tf0), scores(tf0))
-    params = PoseParameters(tf0, np.array(problem.centres), problem.radius)
+    params = PoseParameters(tf0, np.array(problem.centres), problem.radius, problem.free)
     out = solve_levels(params, levels())
     res = OptimizerResult(x=out.x, fun=-out.value, iterations=out.iterations,
                           evaluations=out.evaluations, converged=out.converged,

@@ -33,7 +33,7 @@ the similarity's regions of interest from the initial poses and runs
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import cv2
@@ -350,7 +350,8 @@ class FrameRegistrar:
         return tf0, before
 
     def register(
-        self, prepared: PreparedFrame, initial: Mapping[str, np.ndarray], *, frame: int = 0
+        self, prepared: PreparedFrame, initial: Mapping[str, np.ndarray], *, frame: int = 0,
+        fixed: Sequence[str] = (),
     ) -> FrameResult:
         """Register every bone of a prepared frame from initial poses.
 
@@ -365,6 +366,10 @@ class FrameRegistrar:
             Initial ``tf_world_bone`` of every bone.
         frame : int, optional
             Frame index recorded in the result.
+        fixed : sequence of str, optional
+            Bones held at their initial poses: not optimised (their pose in the result is
+            the initial pose itself) but obstacles of the penetration penalty, and in the
+            ``drr`` similarity rendered in the others' context (:mod:`.frame_problem`).
 
         Returns
         -------
@@ -372,7 +377,13 @@ class FrameRegistrar:
         """
         start = time.perf_counter()
         tf0, before = self._initial_poses(initial, frame)
-        problem = FrameProblem(self, tf0)
+        names = list(self.bones)
+        unknown = sorted(set(fixed) - set(names))
+        if unknown:
+            raise InputError(f"fixed bones: no bone named {', '.join(unknown)}")
+        if set(fixed) >= set(names):
+            raise InputError("fixed bones: every bone is fixed, nothing to register")
+        problem = FrameProblem(self, tf0, fixed=[names.index(n) for n in fixed])
         if self.options.use_analytic(self._analytic_terms()):
             return self._register_analytic(prepared, problem, before, frame=frame, start=start)
         sim = self.similarity(prepared, tf0)
@@ -450,7 +461,7 @@ class FrameRegistrar:
         opt = self.options
         names = list(self.bones)
         bones = list(self.bones.values())
-        poses = {n: tfs[i] for i, n in enumerate(names)}
+        poses = {n: np.array(tfs[i], dtype=np.float64) for i, n in enumerate(names)}
         cam_scores = {n: final[1][i] for i, n in enumerate(names)}
         scores = {n: float(sum(cam_scores[n].values())) for n in names}
         start_scores = {n: float(sum(initial[1][i].values())) for i, n in enumerate(names)}

@@ -37,7 +37,7 @@ below ``ftol (1 + |f|)`` or largest bone move below ``xtol``: converged; (c)
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -73,28 +73,42 @@ class PoseParameters:
         ``c0_i``, world mm.
     radius : (n,) array
         ``rho_i``, mm.
+    free : sequence of int, optional
+        The bones with parameters (default: all); the others are fixed at ``tf0_i``
+        (:mod:`.frame_problem`: obstacles of the penalty, not optimised). ``x`` holds six
+        per free bone, block ``b`` belonging to bone ``free[b]``.
     """
 
     initial: list[np.ndarray]
     centres: np.ndarray
     radius: np.ndarray
+    free: Sequence[int] | None = None
+
+    def __post_init__(self) -> None:
+        self.free = list(range(len(self.initial)) if self.free is None else self.free)
+
+    @property
+    def size(self) -> int:
+        """Number of parameters (six per free bone)."""
+        return 6 * len(self.free)
 
     def poses(self, x: np.ndarray) -> list[np.ndarray]:
-        """Return the poses at ``x`` ((6 n,) array)."""
-        out = []
-        for i, blk in enumerate(np.asarray(x, dtype=np.float64).reshape(-1, 6)):
+        """Return every bone's pose at ``x`` ((6 n_free,) array; fixed bones: ``tf0_i``)."""
+        out = list(self.initial)
+        blocks = np.asarray(x, dtype=np.float64).reshape(-1, 6)
+        for blk, i in zip(blocks, self.free, strict=True):
             prm = np.concatenate([blk[:3], blk[3:] / self.radius[i]])
-            out.append(compose(params_to_transform(prm, self.centres[i]), self.initial[i]))
+            out[i] = compose(params_to_transform(prm, self.centres[i]), self.initial[i])
         return out
 
     def chain(self, x: np.ndarray, grad: np.ndarray) -> np.ndarray:
-        """Return ``df/dx`` (6 n,) from the terms' ``(n, 6)`` gradient at ``poses(x)``."""
+        """Return ``df/dx`` (6 n_free,) from the terms' ``(n, 6)`` gradient at ``poses(x)``."""
         blocks = np.asarray(x, dtype=np.float64).reshape(-1, 6)
         out = np.empty_like(blocks)
-        for i, blk in enumerate(blocks):
+        for b, (blk, i) in enumerate(zip(blocks, self.free, strict=True)):
             J = left_jacobian(blk[3:] / self.radius[i])
-            out[i, :3] = grad[i, :3]
-            out[i, 3:] = J.T @ grad[i, 3:] / self.radius[i]
+            out[b, :3] = grad[i, :3]
+            out[b, 3:] = J.T @ grad[i, 3:] / self.radius[i]
         return out.ravel()
 
 
@@ -137,7 +151,7 @@ def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
         Coarse to fine; each starts where the previous one ended (a generator may build
         a level's objective only when it is reached).
     x0 : (6 n,) array, optional
-        Start (default: the initial poses, zeros).
+        Start (default: the initial poses, zeros); ``(6 n_free,)``.
     carry_curvature : bool, optional
         Start each level's BFGS from the inverse Hessian the previous level ended with
         (False: a fresh, scaled identity per level).
@@ -146,8 +160,7 @@ def solve_levels(params: PoseParameters, levels: Iterable[Level], *,
     -------
     SolveResult
     """
-    n = len(params.initial)
-    x = np.zeros(6 * n) if x0 is None else np.asarray(x0, dtype=np.float64).copy()
+    x = np.zeros(params.size) if x0 is None else np.asarray(x0, dtype=np.float64).copy()
     stages: list[dict] = []
     its = evals = 0
     converged, message, value = False, "no levels", float("nan")

@@ -15,8 +15,10 @@ registration ran away with it); one whose score **at its prediction** is also be
 ``fail_ratio`` times its reference has nothing to be registered on (a bone lost by a bad
 prediction scores well somewhere near it and is left to recovery). The lowest such ratio
 first, it is fixed at its prediction and the other bones are registered again, from their
-predictions, without it (:class:`HeldRegistrars`: a registrar of the other bones, its own
-penalty pairs; the prepared frame is shared). The status rules are applied again; while
+predictions, with it as a **fixed bone** of the registration (:func:`register_holding`):
+not optimised, but an obstacle of the penetration penalty, so a neighbour cannot turn into
+its place (which it did while held bones were left out of the registration: on the planted
+trial T11 turned 33 deg into the held T12's place). The status rules are applied again; while
 another bone qualifies it is held too, as long as one bone stays free. A held bone stays
 ``failed`` (no row in ``poses.csv``; the next frames predict it from its last good
 frames, scaled by the gap, and re-find it when it shows again: recovery's hypotheses for a
@@ -63,72 +65,23 @@ def scores_at(registrar: Any, prepared: Any, poses: Mapping[str, np.ndarray]) ->
     return {n: float(sim.score(i, np.asarray(poses[n], np.float64))) for i, n in enumerate(names)}
 
 
-class HeldRegistrars:
-    """Registrars of subsets of a registrar's bones, built once per subset and kept.
-
-    Parameters
-    ----------
-    registrar : FrameRegistrar
-        The run's registrar: its cameras, camera settings, options and volumes.
-    """
-
-    def __init__(self, registrar: Any) -> None:
-        self.registrar = registrar
-        self._subsets: dict[tuple[str, ...], Any] = {}
-
-    def without(self, held: tuple[str, ...]) -> Any:
-        """Return a registrar of the bones not in ``held`` (their order kept)."""
-        from fluorotrack.registration.solve import FrameRegistrar
-
-        full = self.registrar
-        free = tuple(n for n in full.bones if n not in held)
-        if free not in self._subsets:
-            volumes = dict(zip(full.bones, full.drr.volumes, strict=True))
-            self._subsets[free] = FrameRegistrar(
-                full.cameras, {n: full.bones[n] for n in free}, settings=full.settings,
-                options=full.options, volumes={n: volumes[n] for n in free})
-        return self._subsets[free]
-
-
-def register_holding(registrars: HeldRegistrars, prepared: Any, starts: Mapping[str, np.ndarray],
+def register_holding(registrar: Any, prepared: Any, starts: Mapping[str, np.ndarray],
                      held: tuple[str, ...], *, frame: int) -> FrameResult:
-    """Register the bones not in ``held`` from ``starts``; the held ones stay at their starts.
+    """Register the bones not in ``held`` from ``starts``; the held ones fixed at their starts.
 
-    Returns one :class:`FrameResult` over every bone of the run's registrar, in its order:
-    the held bones with their start as pose, their score and per-camera scores there (one
-    similarity term with the ROIs of ``starts``), ``bone_status`` ``lost``; the objective
-    and initial objective are those of the free bones plus the held bones' scores.
+    One registration of every bone with ``held`` as its fixed bones
+    (:meth:`~fluorotrack.registration.solve.FrameRegistrar.register`, ``fixed``): the held
+    bones stay obstacles of the penetration penalty (and, with the ``drr`` similarity, are
+    rendered in the others' context), so a free neighbour cannot turn into a held bone's
+    place. Their ``bone_status`` is ``lost``.
     """
-    full = registrars.registrar
-    sub = registrars.without(held).register(
-        prepared, {n: starts[n] for n in full.bones if n not in held}, frame=frame)
-    names = list(full.bones)
-    sim = full.similarity(prepared, [np.asarray(starts[n], np.float64) for n in names])
-    poses, scores, cam_scores = {}, {}, {}
-    for i, n in enumerate(names):
-        if n in held:
-            poses[n] = np.asarray(starts[n], np.float64)
-            cam_scores[n] = {c: float(v) for c, v in sim.camera_scores(i, poses[n]).items()}
-            scores[n] = float(sum(cam_scores[n].values()))
-        else:
-            poses[n], scores[n], cam_scores[n] = sub.poses[n], sub.scores[n], \
-                sub.camera_scores.get(n, {})
-    extra = float(sum(scores[n] for n in held))
-    return FrameResult(
-        frame=sub.frame, poses=poses, scores=scores, objective=sub.objective + extra,
-        penetration=dict(sub.penetration), iterations=sub.iterations,
-        evaluations=sub.evaluations, seconds=sub.seconds, converged=sub.converged,
-        message=sub.message, initial_objective=sub.initial_objective + extra,
-        camera_scores=cam_scores, stages=sub.stages, problems=dict(sub.problems),
-        unmeasurable=list(sub.unmeasurable),
-        initial_scores={n: sub.initial_scores.get(n, scores[n]) for n in names},
-        bone_status={n: "lost" if n in held else sub.bone_status.get(n, "ok") for n in names},
-        intensity=dict(sub.intensity), preferred_shift=dict(sub.preferred_shift),
-    )
+    result = registrar.register(prepared, starts, frame=frame, fixed=held)
+    result.bone_status = {n: "lost" if n in held else s for n, s in result.bone_status.items()}
+    return result
 
 
 def hold_collapsed(
-    registrars: HeldRegistrars,
+    registrar: Any,
     frame: TrackedFrame,
     verdicts: Verdicts,
     references: Mapping[str, float | None],
@@ -142,8 +95,8 @@ def hold_collapsed(
 
     Parameters
     ----------
-    registrars : HeldRegistrars
-        Of the run's registrar.
+    registrar : FrameRegistrar
+        The run's registrar.
     frame : TrackedFrame
         Its ``result`` is replaced by the registration with the bones held.
     verdicts : dict
@@ -166,7 +119,7 @@ def hold_collapsed(
         The verdicts after holding; a held bone's is ``failed``, reason
         :data:`HELD_REASON` and its first reason.
     """
-    names = list(registrars.registrar.bones)
+    names = list(registrar.bones)
     at_prediction: dict[str, float] = {}
 
     def ratio(name: str) -> float:
@@ -177,7 +130,7 @@ def hold_collapsed(
     while len(held) + 1 < len(names):
         candidates = collapsed(verdicts, held)
         if candidates and not at_prediction:
-            at_prediction.update(scores_at(registrars.registrar, frame.prepared,
+            at_prediction.update(scores_at(registrar, frame.prepared,
                                            frame.predicted))
         # only a bone whose score is collapsed at its prediction too: nothing to find there
         candidates = [n for n in candidates if n not in exclude and ratio(n) < fail_ratio]
@@ -185,7 +138,7 @@ def hold_collapsed(
             break
         worst = min(candidates, key=lambda n: (ratio(n), names.index(n)))
         held[worst] = verdicts[worst][0].reason
-        frame.result = register_holding(registrars, frame.prepared, frame.predicted,
+        frame.result = register_holding(registrar, frame.prepared, frame.predicted,
                                         tuple(n for n in names if n in held), frame=frame.k)
         verdicts = classify_frame(frame)
         for name, reason in held.items():

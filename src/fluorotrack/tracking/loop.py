@@ -57,7 +57,7 @@ from fluorotrack.registration.solve import (
     RegistrationOptions,
     registrar_from_trial,
 )
-from fluorotrack.tracking.hold import HeldRegistrars, hold_collapsed
+from fluorotrack.tracking.hold import hold_collapsed
 from fluorotrack.tracking.landmarks import select_landmarks_for_bones
 from fluorotrack.tracking.motion_search import shifted_guess
 from fluorotrack.tracking.options import (
@@ -171,7 +171,6 @@ class Tracker:
         self.bones = self.registrar.bones
         self.template_px = {n: options.template.template_size(c) for n, c in self.cameras.items()}
         self._images: dict[int, dict[str, np.ndarray]] = {}
-        self._held = HeldRegistrars(self.registrar)  # registrars without held bones
         #: The lock of a dead run that the last :meth:`run` took over (None: there was none).
         self.stale_lock: dict[str, Any] | None = None
 
@@ -453,7 +452,7 @@ class Tracker:
         """Hold collapsed bones at their predictions (:func:`~.hold.hold_collapsed`)."""
         n_ref = self.options.status.reference_frames
         return hold_collapsed(
-            self._held, frame, verdicts,
+            self.registrar, frame, verdicts,
             {n: reference_score(st.history, n_ref) for n, st in state.items()}, held,
             classify_frame=lambda f: self.classify_frame(f, state),
             fail_ratio=self.options.status.fail_ratio, exclude=exclude)
