@@ -218,14 +218,17 @@ def plant_trial(src: Path, dst: Path, *, blank: tuple[int, ...], occluded: str,
 def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded: str,
                   occluded_frames: tuple[int, ...], pad: int, predictor: str | None = None,
                   recovery: str | None = None, shift: bool | None = None,
-                  hold: bool | None = None) -> dict:
-    """Track a planted copy of a trial; report what was flagged, recovered and lost."""
+                  hold: bool | None = None, work: Path | None = None) -> dict:
+    """Track a planted copy of a trial; report what was flagged, recovered and lost.
+
+    The copy is written beside the trial, or into ``work`` (a read-only trial).
+    """
     from fluorotrack.evaluation.errors import compute_errors
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
     from fluorotrack.io.trial import load_trial
     from fluorotrack.tracking.loop import Tracker, TrackingOptions, frame_order
 
-    planted = plant_trial(folder, folder.parent / f"{folder.name}-planted", blank=blank,
+    planted = plant_trial(folder, (work or folder.parent) / f"{folder.name}-planted", blank=blank,
                           occluded=occluded, occluded_frames=occluded_frames, pad=pad)
     trial = load_trial(planted)
     options = TrackingOptions.from_mapping({
@@ -317,11 +320,17 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--shift", choices=("on", "off"), default=None,
                         help="[tracking] shift of the planted run (default: unset)")
     parser.add_argument("--hold", choices=("on", "off"), default=None,
-                        help="[tracking] hold of the planted run (default: unset, off)")
+                        help="[tracking] hold of the planted run (default: unset, on)")
+    parser.add_argument("--trial", default=None,
+                        help="an existing simulated trial folder (default: simulated into "
+                        "the cache at --preset, --binning, --frames)")
+    parser.add_argument("--work", default=None,
+                        help="folder of the planted copy (default: beside the trial)")
     args = parser.parse_args(argv)
     if args.smoke:  # the trial of bench_track's smoke run
         args.preset, args.binning, args.frames, args.reference = "spine4-fast", 16, 2, 1
-    folder = _trial(args.preset, args.binning, args.frames, args.seed)
+    folder = (Path(args.trial) if args.trial
+              else _trial(args.preset, args.binning, args.frames, args.seed))
     t0 = time.perf_counter()
     result = measure(folder, reference=args.reference, noise=args.noise,
                      pad=args.occluder_px, seed=args.seed,
@@ -336,7 +345,8 @@ def main(argv: list[str] | None = None) -> dict:
             occluded_frames=tuple(range(a, b)), pad=args.occluder_px,
             predictor=args.predictor, recovery=args.recovery,
             shift=None if args.shift is None else args.shift == "on",
-            hold=None if args.hold is None else args.hold == "on")
+            hold=None if args.hold is None else args.hold == "on",
+            work=Path(args.work) if args.work else None)
         print(json.dumps({k: v for k, v in result["planted_run"].items() if k != "errors"}),
               file=sys.stderr)
     print(f"\n{args.preset} (binning {args.binning}), {result['frames_judged']} frames judged",

@@ -7,7 +7,8 @@ import pytest
 
 from fluorotrack.io.poses import read_poses_csv
 from fluorotrack.io.trial import load_trial
-from fluorotrack.tracking.hold import HELD_REASON, collapsed
+from fluorotrack.models.sdf import penetration_depth
+from fluorotrack.tracking.hold import HELD_REASON, collapsed, image_correlation, register_holding
 from fluorotrack.tracking.loop import Tracker
 from fluorotrack.tracking.options import TrackingOptions, frame_order
 from fluorotrack.tracking.status import FAILED, LOW_SCORE, OK, BoneStatus, pose_jump
@@ -43,7 +44,7 @@ def test_only_score_failures_collapse():
 def test_an_occluded_bone_is_held_and_its_neighbour_tracked(stacked, tmp_path):
     folder, truth = stacked
     trial = load_trial(folder)
-    # one registration per frame; holding is opt-in
+    # one registration per frame
     options = TrackingOptions.from_mapping({"predictor": "velocity", "hold": True})
     summary = Tracker(trial, options=options).run(tmp_path / "run", frame_order(0, 5))
     recs = {r["frame"]: r for r in _records(tmp_path / "run")}
@@ -72,3 +73,80 @@ def test_an_occluded_bone_is_held_and_its_neighbour_tracked(stacked, tmp_path):
         Tracker(trial, options=options).run(cut, frame_order(0, 5), on_frame=stop_at)
     Tracker(trial, options=options).run(cut, frame_order(0, 5), resume=True)
     assert (cut / "poses.csv").read_bytes() == (tmp_path / "run" / "poses.csv").read_bytes()
+
+
+def _towards(tf, other, mm):
+    """``tf`` moved ``mm`` towards the origin of ``other`` (along the stack)."""
+    moved = np.array(tf, dtype=np.float64, copy=True)
+    step = np.asarray(other)[:3, 3] - moved[:3, 3]
+    moved[:3, 3] += mm * step / np.linalg.norm(step)
+    return moved
+
+
+def test_a_held_bone_stays_an_obstacle_its_neighbour_cannot_enter(stacked):
+    folder, truth = stacked
+    tracker = Tracker(load_trial(folder))
+    registrar = tracker.registrar
+    prepared = registrar.prepare(tracker.raw_images(1), frame=1)
+    bones = tracker.bones
+    # B held 16 mm off its image towards A, 4 mm into A's true place (the gap is 12 mm)
+    held_b = _towards(truth["B"][1], truth["A"][1], 16.0)
+    free = registrar.register(prepared, {"A": truth["A"][1], "B": truth["B"][1]}, frame=1)
+    # A's image pulls A into the held B's place (the test can fail)
+    assert penetration_depth(bones["A"], free.poses["A"], bones["B"], held_b) > 2.0
+    starts = {"A": truth["A"][1], "B": held_b}
+    res = register_holding(registrar, prepared, starts, ("B",), frame=1)
+    assert np.array_equal(res.poses["B"], held_b) and res.bone_status["B"] == "lost"
+    depth = penetration_depth(bones["A"], res.poses["A"], bones["B"], res.poses["B"])
+    assert depth < 0.6, depth
+
+
+def test_image_correlation_tells_an_occluder_from_a_moved_bone(stacked):
+    folder, truth = stacked
+    tracker = Tracker(load_trial(folder))
+    bone, cams = tracker.bones["B"], tracker.cameras
+    then = (tracker.corrected(1), truth["B"][1])
+    # the bone moved (about 1.7 mm and 1.3 deg a frame) and its prediction follows it: its
+    # pixels moved with it, above the default hold_max_correlation (0.5)
+    assert image_correlation(bone, cams, (tracker.corrected(0), truth["B"][0]),
+                             then) > 0.8
+    assert image_correlation(bone, cams, then, (tracker.corrected(4), truth["B"][4])) > 0.6
+    # where the box hides it (flat, 3 px beyond its silhouette; the search reaches past it)
+    for k in OCCLUDED:
+        assert image_correlation(bone, cams, then, (tracker.corrected(k), truth["B"][k])) < 0.4
+    # a bone that showed no texture then: nothing to compare
+    flat = {c: np.full_like(img, 1000) for c, img in then[0].items()}
+    assert np.isnan(image_correlation(bone, cams, (flat, then[1]), then))
+
+
+class _Registrar:
+    bones = {"A": None, "B": None}
+
+
+def test_a_collapsed_bone_whose_images_did_not_change_is_not_held(monkeypatch):
+    """The score collapsed at the prediction too, but the bone's pixels look as before."""
+    import fluorotrack.tracking.hold as hold
+
+    calls = []
+    monkeypatch.setattr(hold, "scores_at", lambda *a: {"A": 0.5, "B": 0.05})
+    monkeypatch.setattr(hold, "register_holding",
+                        lambda *a, **k: calls.append(a[3]) or "held result")
+    failed = BoneStatus(FAILED, "score 0.05 below 0.5 x reference 0.5")
+    verdicts = {"A": (BoneStatus(OK), np.eye(4), 0.5), "B": (failed, np.eye(4), 0.05)}
+    frame = type("Frame", (), {"prepared": None, "predicted": {}, "k": 3, "result": None})()
+
+    def run(look):
+        held: dict[str, str] = {}
+        out = hold.hold_collapsed(_Registrar(), frame, verdicts, {"A": 0.5, "B": 0.5}, held,
+                                  classify_frame=lambda f: dict(verdicts), fail_ratio=0.5,
+                                  appearance=lambda n: look, max_correlation=0.5)
+        return held, out
+
+    held, out = run(0.9)  # a hard frame, the bone in view: left to recovery
+    assert held == {} and calls == [] and out["B"][0].reason == failed.reason
+    held, out = run(float("nan"))  # no evidence either way: not held
+    assert held == {} and calls == []
+    held, out = run(0.1)  # the images changed around it: held, the others registered again
+    assert list(held) == ["B"] and calls == [("B",)] and frame.result == "held result"
+    assert "image correlation 0.10 below 0.5" in held["B"]
+    assert out["B"][0].reason.startswith(HELD_REASON)

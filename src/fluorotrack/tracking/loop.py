@@ -57,7 +57,7 @@ from fluorotrack.registration.solve import (
     RegistrationOptions,
     registrar_from_trial,
 )
-from fluorotrack.tracking.hold import hold_collapsed
+from fluorotrack.tracking.hold import hold_collapsed, image_correlation
 from fluorotrack.tracking.landmarks import select_landmarks_for_bones
 from fluorotrack.tracking.motion_search import shifted_guess
 from fluorotrack.tracking.options import (
@@ -451,11 +451,20 @@ class Tracker:
               held: dict[str, str], exclude: Sequence[str]) -> Any:
         """Hold collapsed bones at their predictions (:func:`~.hold.hold_collapsed`)."""
         n_ref = self.options.status.reference_frames
+
+        def appearance(name: str) -> float:
+            if not state[name].good:
+                return float("nan")
+            f_last, tf_last = state[name].good[-1]
+            return image_correlation(self.bones[name], self.cameras, (
+                self.corrected(f_last), tf_last), (self.corrected(frame.k), frame.predicted[name]))
+
         return hold_collapsed(
             self.registrar, frame, verdicts,
             {n: reference_score(st.history, n_ref) for n, st in state.items()}, held,
             classify_frame=lambda f: self.classify_frame(f, state),
-            fail_ratio=self.options.status.fail_ratio, exclude=exclude)
+            fail_ratio=self.options.status.fail_ratio, appearance=appearance,
+            max_correlation=self.options.hold_max_correlation, exclude=exclude)
 
     def _record(self, frame: TrackedFrame, verdicts: Mapping[str, tuple[BoneStatus, Any, float]],
                 pred_info: Mapping[str, dict[str, Any]],

@@ -55,9 +55,13 @@ class TrackingOptions:
         ``shift_first_mm``, ``shift_min_correlation``, ``shift_apply_mm``:
         :mod:`fluorotrack.tracking.motion_search`).
     hold : bool
-        Hold a bone whose score collapsed at its prediction and register the others again
-        without it (:mod:`fluorotrack.tracking.hold`); off by default (it also holds bones
-        that are not occluded: docs/tracking.md).
+        Hold a bone whose score collapsed at its prediction, where the images around it
+        changed, at its prediction and register the others again with it fixed
+        (:mod:`fluorotrack.tracking.hold`).
+    hold_max_correlation : float
+        The image evidence of holding: the bone's pixels in its last good frame and at
+        its prediction correlate below this in some view
+        (:func:`~fluorotrack.tracking.hold.image_correlation`).
     """
 
     predictor: str = "template"
@@ -66,7 +70,8 @@ class TrackingOptions:
     status: StatusRules = field(default_factory=StatusRules)
     recovery: str = "failed"
     shift: ShiftOptions = field(default_factory=ShiftOptions)
-    hold: bool = False
+    hold: bool = True
+    hold_max_correlation: float = 0.5
 
     def __post_init__(self) -> None:
         if self.recovery not in RECOVERY_MODES:
@@ -78,6 +83,9 @@ class TrackingOptions:
             )
         if not isinstance(self.hold, bool):
             raise InputError(f"[tracking] hold: expected true or false, got {self.hold!r}")
+        if not -1.0 <= self.hold_max_correlation <= 1.0:
+            raise InputError("[tracking] hold_max_correlation: expected a value in [-1, 1], "
+                             f"got {self.hold_max_correlation!r}")
         if self.n_landmarks < 3:
             raise InputError(f"[tracking] n_landmarks: need at least 3, got {self.n_landmarks}")
 
@@ -99,7 +107,7 @@ class TrackingOptions:
         TrackingOptions
         """
         table = dict(table or {})
-        own = {"predictor", "n_landmarks", "recovery", "hold"}
+        own = {"predictor", "n_landmarks", "recovery", "hold", "hold_max_correlation"}
         tpl_keys = {f.name for f in fields(TemplateOptions)}
         status_keys = {f.name for f in fields(StatusRules)}
         shift_keys = {f.name for f in fields(ShiftOptions)}
@@ -118,7 +126,8 @@ class TrackingOptions:
     def to_dict(self) -> dict[str, Any]:
         """Flat plain-dict form (the keys of :meth:`from_mapping`)."""
         return {"predictor": self.predictor, "n_landmarks": self.n_landmarks,
-                "recovery": self.recovery, "hold": self.hold, **asdict(self.template),
+                "recovery": self.recovery, "hold": self.hold,
+                "hold_max_correlation": self.hold_max_correlation, **asdict(self.template),
                 **asdict(self.status), **asdict(self.shift)}
 
 
