@@ -22,10 +22,11 @@ import numpy as np
 
 from fluorotrack.geometry.camera import Camera
 from fluorotrack.models.bone import BoneModel
-from fluorotrack.models.bone_volume import BoneAttenuation, bone_attenuation
+from fluorotrack.models.bone_volume import BoneAttenuation
 from fluorotrack.models.volume import Volume
 from fluorotrack.registration.drr_masks import truncation_caps, working_masks
 from fluorotrack.registration.drr_similarity import DrrSimilarity, attenuation_candidates
+from fluorotrack.registration.model_cache import cached_bone_attenuation
 
 
 def binned_camera(camera: Camera, factor: int) -> Camera:
@@ -118,8 +119,9 @@ class DrrLevels:
 
     def attenuation(self, index: int, spacing_mm: float, soft_tissue_hu: float = 0.0
                     ) -> BoneAttenuation | None:
-        """Bone ``index``'s attenuation points at that spacing (cached on the bone).
+        """Bone ``index``'s attenuation points at that spacing (cached on the bone and on disk).
 
+        On disk: :mod:`.model_cache`, shared by every process.
         ``soft_tissue_hu`` is ``T`` of :func:`~fluorotrack.models.bone_volume.bone_attenuation`.
         """
         volume = self.volumes[index]
@@ -134,10 +136,10 @@ class DrrLevels:
         bone = self.bones[index]
         cached = bone.extra.get(key)
         if cached is None:
-            cached = bone_attenuation(bone, volume, spacing_mm=spacing_mm,
-                                      margin_mm=opt.drr_margin_mm, taper_mm=opt.drr_taper_mm,
-                                      soft_tissue_hu=soft_tissue_hu,
-                                      source=f"volume of {bone.name}")
+            cached = cached_bone_attenuation(
+                bone, volume, spacing_mm=spacing_mm, margin_mm=opt.drr_margin_mm,
+                taper_mm=opt.drr_taper_mm, soft_tissue_hu=soft_tissue_hu,
+                source=f"volume of {bone.name}")
             bone.extra[key] = cached
         return cached
 

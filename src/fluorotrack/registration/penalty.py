@@ -14,7 +14,8 @@ from typing import Protocol
 import numpy as np
 
 from fluorotrack.models.bone import BoneModel
-from fluorotrack.models.sdf import bone_sdf, penetration_depth
+from fluorotrack.models.sdf import penetration_depth
+from fluorotrack.registration.model_cache import cached_bone_sdf
 
 
 class PairPenalty(Protocol):
@@ -75,9 +76,9 @@ class PenetrationPenalty:
         return out
 
     def prepare(self, bones: list[BoneModel]) -> None:
-        """Compute (or reuse) the signed distance field of every bone."""
+        """Compute (or reuse, :mod:`.model_cache`) the signed distance field of every bone."""
         for bone in bones:
-            bone_sdf(bone, spacing=self.sdf_spacing)
+            cached_bone_sdf(bone, self.sdf_spacing)
 
     def depth(
         self, bone_a: BoneModel, tf_a: np.ndarray, bone_b: BoneModel, tf_b: np.ndarray
