@@ -105,7 +105,7 @@ def _progress(path: Path, frame: int, level: str, runs: dict, n: int, seconds: d
 
     print(f"{path.name} frame {frame} level {level}: local {fmt(runs['local'][level])} "
           f"({seconds['local'][-1]:.0f} s), search {fmt(runs['search'][level])} "
-          f"({seconds['search'][-1]:.0f} s)", file=sys.stderr, flush=True)
+          f"({seconds['search'][-1]:.0f} s wall)", file=sys.stderr, flush=True)
 
 
 def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: float,
@@ -129,6 +129,7 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
     rng = np.random.default_rng(seed)
     runs: dict = {"truth": {}, "local": {}, "search": {}}
     seconds: dict = {"local": [], "search": [], "no-initial": []}
+    cpu: dict = {"local": [], "search": [], "no-initial": []}
     blind = []
     for k in frames:
         images = trial.read_frame(k)
@@ -137,31 +138,39 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
         res = registrar.register(prepared, true_k, frame=k)
         runs["truth"].setdefault("0", []).extend(
             pose_error(res.poses[n], true_k[n], centres[n]) for n in names)
-        for level in levels:
-            starts = {n: perturbed(true_k[n], centres[n], level, rng) for n in names}
-            t0 = time.perf_counter()
-            res = registrar.register(prepared, starts, frame=k)
-            seconds["local"].append(time.perf_counter() - t0)
-            runs["local"].setdefault(f"{level:g}", []).extend(
-                pose_error(res.poses[n], true_k[n], centres[n]) for n in names)
-            t0 = time.perf_counter()
-            found = find_poses(registrar, images, group, prior_opts, frame=k,
-                               prior=group_pose_from(starts, group))
-            seconds["search"].append(time.perf_counter() - t0)
-            runs["search"].setdefault(f"{level:g}", []).extend(
-                pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
-            _progress(path, k, f"{level:g}", runs, len(names), seconds)
-        t0 = time.perf_counter()
+        print(f"{path.name} frame {k} from the truth: " + " ".join(
+            f"{e[0]:.2f}/{e[1]:.2f}" for e in runs["truth"]["0"][-len(names):]),
+            file=sys.stderr, flush=True)
+        t0, c0 = time.perf_counter(), time.process_time()
         found = find_poses(registrar, images, group, blind_opts, frame=k)
         seconds["no-initial"].append(time.perf_counter() - t0)
+        cpu["no-initial"].append(time.process_time() - c0)
         blind.extend(pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
         print(f"{path.name} frame {k} no initial pose: "
               + " ".join(f"{e[0]:.2f}/{e[1]:.2f}" for e in blind[-len(names):])
-              + f" ({seconds['no-initial'][-1]:.0f} s)", file=sys.stderr, flush=True)
+              + f" ({seconds['no-initial'][-1]:.0f} s wall, {cpu['no-initial'][-1]:.0f} s CPU)",
+              file=sys.stderr, flush=True)
+        for level in levels:
+            starts = {n: perturbed(true_k[n], centres[n], level, rng) for n in names}
+            t0, c0 = time.perf_counter(), time.process_time()
+            res = registrar.register(prepared, starts, frame=k)
+            seconds["local"].append(time.perf_counter() - t0)
+            cpu["local"].append(time.process_time() - c0)
+            runs["local"].setdefault(f"{level:g}", []).extend(
+                pose_error(res.poses[n], true_k[n], centres[n]) for n in names)
+            t0, c0 = time.perf_counter(), time.process_time()
+            found = find_poses(registrar, images, group, prior_opts, frame=k,
+                               prior=group_pose_from(starts, group))
+            seconds["search"].append(time.perf_counter() - t0)
+            cpu["search"].append(time.process_time() - c0)
+            runs["search"].setdefault(f"{level:g}", []).extend(
+                pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
+            _progress(path, k, f"{level:g}", runs, len(names), seconds)
     out = {"trial": str(path), "bones": names, "frames": frames,
            "image_px": [trial.cameras[c].width for c in trial.cameras],
            "cone_deg": cone, "orientation_deg": orientation_deg,
-           "seconds_per_frame": {m: float(np.median(s)) for m, s in seconds.items() if s}}
+           "seconds_per_frame": {m: float(np.median(s)) for m, s in seconds.items() if s},
+           "cpu_seconds_per_frame": {m: float(np.median(s)) for m, s in cpu.items() if s}}
     for method, per in runs.items():
         out[method] = {level: _scores(errs) for level, errs in per.items()}
     out["no-initial"] = _scores(blind)
@@ -173,7 +182,7 @@ def _table(run: dict) -> str:
              f"{run['frames']}; rate within {SUCCESS_MM} mm / {SUCCESS_DEG} deg (captured: "
              f"within {CAPTURE_MM} mm / {CAPTURE_DEG} deg)",
              f"{'start error':>12} {'local':>8} {'search':>8} {'local':>10} {'search':>10}"]
-    for level in run["local"]:
+    for level in sorted(run["local"], key=float):
         loc, sea = run["local"][level], run["search"][level]
         lines.append(f"{level + ' mm/deg':>12} {loc['rate']:8.0%} {sea['rate']:8.0%} "
                      f"{loc['captured']:10.0%} {sea['captured']:10.0%}")
@@ -184,8 +193,9 @@ def _table(run: dict) -> str:
                  f"{blind['rate']:.0%} (captured {blind['captured']:.0%}) of {blind['n']} "
                  "bone-frames, median "
                  f"{blind['median_mm']:.2f} mm / {blind['median_deg']:.2f} deg")
-    sec = run["seconds_per_frame"]
-    lines.append("seconds per frame (median): " + ", ".join(f"{m} {s:.1f}" for m, s in sec.items()))
+    sec, cpu = run["seconds_per_frame"], run.get("cpu_seconds_per_frame", {})
+    lines.append("seconds per frame (median, wall / CPU of this process): " + ", ".join(
+        f"{m} {s:.1f} / {cpu.get(m, float('nan')):.1f}" for m, s in sec.items()))
     return "\n".join(lines)
 
 
@@ -199,11 +209,12 @@ def plot(runs: list[dict], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6.0, 3.8), dpi=120)
     for i, run in enumerate(runs):
         name = Path(run["trial"]).name
-        levels = [float(k) for k in run["local"]]
+        keys = sorted(run["local"], key=float)  # --levels may give them in any order
+        levels = [float(k) for k in keys]
         colour = f"C{i}"
-        ax.plot(levels, [100 * v["rate"] for v in run["local"].values()], "o--",
+        ax.plot(levels, [100 * run["local"][k]["rate"] for k in keys], "o--",
                 color=colour, label=f"{name}: local solver")
-        ax.plot(levels, [100 * v["rate"] for v in run["search"].values()], "s-",
+        ax.plot(levels, [100 * run["search"][k]["rate"] for k in keys], "s-",
                 color=colour, label=f"{name}: with the search")
     ax.axhline(95, color="0.6", lw=0.8)
     ax.axhline(80, color="0.6", lw=0.8)
@@ -286,6 +297,7 @@ def main(argv: list[str] | None = None) -> dict:
             "no_initial_median_mm": run["no-initial"]["median_mm"],
             "no_initial_median_deg": run["no-initial"]["median_deg"],
             **{f"seconds_{m}": s for m, s in run["seconds_per_frame"].items()},
+            **{f"cpu_seconds_{m}": s for m, s in run["cpu_seconds_per_frame"].items()},
         }
     return figures
 
