@@ -136,3 +136,7 @@ def test_init_options_reject_unknown_keys_and_bad_values():
         InitOptions.from_mapping({"orientation": 3})
     with pytest.raises(InputError, match="orientation_deg"):
         InitOptions.from_mapping({"orientation_deg": 200})
+    with pytest.raises(InputError, match="drr_scan: must be 0 or more"):
+        InitOptions.from_mapping({"drr_scan": -1})
+    with pytest.raises(InputError, match="limb_axis: 'yes' is not true or false"):
+        InitOptions.from_mapping({"limb_axis": "yes"})

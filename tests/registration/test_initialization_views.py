@@ -180,3 +180,30 @@ def test_local_orientations_come_closer_to_the_truth_than_the_sample(phantoms, c
     d = np.linalg.norm(group.centre_world(local[0].tf_world_group)
                        - group.centre_world(truth))
     assert d < 2.0
+
+
+def test_the_scans_drr_screening_keeps_the_true_placement_ranked_last(phantoms, cameras):
+    from fluorotrack.initialization.drr_choice import screen_scan
+
+    bone = phantoms.make_bone()
+    bones = {"lump": bone}
+    truth = params_to_transform(np.array([2.0, -1.0, 1.5, 0.1, -0.05, 0.08]), bone.centroid)
+    images = phantoms.render_images(cameras, bones, {"lump": truth}, seed=5)
+    registrar = FrameRegistrar(cameras, bones, options=RegistrationOptions(
+        similarity="drr", intensity="linear-dark", use_penalty=False))
+    group = BoneGroup(["lump"], [bone], [np.eye(4)])
+    near = params_to_transform(np.array([0.6, 0.4, -0.5, 0.01, 0.02, -0.01]),
+                               bone.centroid) @ truth
+    twin = params_to_transform(np.array([0.8, 0.4, -0.5, 0.01, 0.02, -0.01]),
+                               bone.centroid) @ truth  # within 5 mm / 10 deg of near
+    wrong = [params_to_transform(np.array([15.0 + 6 * i, 0, 0, 0, 0, 0]), bone.centroid)
+             @ truth for i in range(4)]
+    scanned = [Candidate(tf, 5.0 - 0.1 * i, 1.0) for i, tf in enumerate(wrong)]
+    scanned += [Candidate(near, 1.0, 1.0), Candidate(twin, 0.9, 1.0)]
+    kept = screen_scan(registrar, images, group, scanned, count=10, keep=2)
+    assert len(kept) == 2 and kept[0].tf_world_group is near  # the twin is not scored
+    assert kept[0].score == 1.0  # the scan's own score stays
+    # only the scan's best are scored: with count 4 the true placement is not among them
+    assert all(c.tf_world_group is not near
+               for c in screen_scan(registrar, images, group, scanned, count=4, keep=2))
+    assert screen_scan(registrar, images, group, scanned, count=0, keep=2) == []

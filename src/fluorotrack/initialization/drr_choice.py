@@ -153,3 +153,41 @@ def choose_with_drr(registrar: Any, images: Any, group: BoneGroup,
                                       max_evaluations=max_evaluations)
                       for c in chosen), key=lambda c: -c.score)
     return refined[0], refined
+
+
+def screen_scan(registrar: Any, images: Any, group: BoneGroup, scanned: Sequence[Candidate],
+                *, count: int, keep: int, frame: int | None = None) -> list[Candidate]:
+    """Score the scan's ``count`` best distinct poses once by ``drr``; return the ``keep`` best.
+
+    The scan's shift maps rank by the path-length template's edges, which a partial
+    volume's cut end and a hand's many edges mislead (the Autoscoper wrist); ``drr`` scores
+    the bone's CT and is cheap once (about 0.03 s a pose on that frame), so the scan's own
+    list is screened by it before the refinements (``[init] drr_scan``).
+
+    Parameters
+    ----------
+    registrar : FrameRegistrar
+        ``similarity = "drr"``; its bones are the group's.
+    images : mapping of str to (H, W) array
+        The raw frame.
+    group : BoneGroup
+    scanned : sequence of Candidate
+        The scan's poses (any order).
+    count : int
+        Distinct poses scored (the best by their scan score, no two within 5 mm / 10 deg).
+    keep : int
+        How many of them are returned, best ``drr`` score first (the scan's score kept).
+    frame : int, optional
+        Frame index (the registrar caches the prepared frame under it).
+
+    Returns
+    -------
+    list of Candidate
+    """
+    if count <= 0 or keep <= 0 or not scanned:
+        return []
+    prepared = registrar.prepare(images, frame=frame)
+    chosen = finalists(sorted(scanned, key=lambda c: -c.score), group, count)
+    scored = [(refine_with_drr(registrar, prepared, group, c, step_mm=1.0,
+                               max_evaluations=0).score, i) for i, c in enumerate(chosen)]
+    return [chosen[i] for _, i in sorted(scored, key=lambda t: -t[0])[:keep]]

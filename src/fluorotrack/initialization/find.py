@@ -21,7 +21,19 @@ from fluorotrack.geometry.rigid_fit import fit_rigid
 from fluorotrack.geometry.transforms import compose
 from fluorotrack.geometry.triangulation import triangulate
 from fluorotrack.initialization.coarse import CoarseView, coarse_views, group_roi, view_score
-from fluorotrack.initialization.drr_choice import choose_with_drr, sub_registrar, uses_drr
+from fluorotrack.initialization.drr_choice import (
+    choose_with_drr,
+    screen_scan,
+    sub_registrar,
+    uses_drr,
+)
+from fluorotrack.initialization.limb import (
+    LimbAxis,
+    axis_orientations,
+    cut_end,
+    limb_axis,
+    long_axis,
+)
 from fluorotrack.initialization.search import (
     BoneGroup,
     Candidate,
@@ -30,6 +42,7 @@ from fluorotrack.initialization.search import (
     refine_bones,
     refine_candidate,
     scan_orientations,
+    super_fibonacci,
 )
 from fluorotrack.io.picks import BonePicks
 
@@ -169,6 +182,37 @@ def _bone_margins(views: Mapping[str, CoarseView], group: BoneGroup, best: Candi
     return out
 
 
+def _search_start(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
+                  options: InitOptions, reference: np.ndarray | None
+                  ) -> tuple[np.ndarray, np.ndarray | None, LimbAxis | None, dict[str, Any]]:
+    """Return the search's reference pose, and its orientations where a limb gives them.
+
+    Without a reference the group is put at the views' common centre (on the limb's axis,
+    with ``limb_axis``), in its rest orientation. With ``limb_axis`` the orientations are
+    those of the whole sample whose long axis lies along the limb's, the group's cut end
+    (:func:`~.limb.cut_end`, where it has one) towards the rim; else None (the cone about
+    the reference). The last value is the limb's record for frames.jsonl (empty without).
+    """
+    limb = rotations = None
+    record: dict[str, Any] = {}
+    if options.limb_axis:
+        limb = limb_axis(registrar, images, field_of_view_centre(registrar.cameras))
+        pts = np.concatenate([b.vertices @ r[:3, :3].T + r[:3, 3]
+                              for b, r in zip(group.bones, group.rest, strict=True)])
+        axis = long_axis(pts)
+        cut = cut_end(pts, axis)
+        rotations = axis_orientations(super_fibonacci(options.rotation_samples).as_matrix(),
+                                      axis, limb.direction, options.orientation_deg, cut=cut)
+        record = {"limb_axis": {**limb.to_json(), "cut_end": cut}}
+        if reference is None:
+            reference = np.eye(4)
+            reference[:3, 3] = limb.point - group.centre
+    if reference is None:
+        reference = np.eye(4)
+        reference[:3, 3] = field_of_view_centre(registrar.cameras) - group.centre
+    return reference, rotations, limb, record
+
+
 def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
                  options: InitOptions, reference: np.ndarray | None = None, *,
                  frame: int | None = None
@@ -192,16 +236,24 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     """
     t0 = time.perf_counter()
     cameras = registrar.cameras
-    if reference is None:
-        reference = np.eye(4)
-        reference[:3, 3] = field_of_view_centre(cameras) - group.centre
+    reference, rotations, limb, limb_record = _search_start(registrar, images, group, options,
+                                                            reference)
     centre = group.centre_world(reference)
     coarse = coarse_views(registrar, images, cameras, centre, options.coarse_mm,
                           mask_mm=options.mask_mm, group_radius_mm=group.radius)
-    scan = scan_orientations(coarse, group, reference, options)
+    scan = scan_orientations(coarse, group, reference, options, rotations,
+                             limb.inside if limb is not None else None)
     found = scan.candidates
     if not found:
         raise InputError("init: the group projects outside the images at every orientation")
+    by_scan_drr: list[Candidate] = []
+    if options.drr_scan > 0 and uses_drr(registrar):
+        by_scan_drr = screen_scan(sub_registrar(registrar, group.names), images, group,
+                                  scan.scanned, count=options.drr_scan,
+                                  keep=options.candidates, frame=frame)
+        by_scan_drr = [c for c in by_scan_drr
+                       if len(distinct_alternatives(c, found, group)) == len(found)]
+        found = found + by_scan_drr
     t1 = time.perf_counter()
     refined = sorted((refine_candidate(coarse, group, c, 2.0 * options.coarse_mm, options)
                       for c in found), key=lambda c: -c.score)
@@ -229,6 +281,7 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     record = {
         "orientations_scanned": scan.orientations,
         "candidates_kept": len(found),
+        **({"drr_scan_added": len(by_scan_drr)} if options.drr_scan > 0 else {}),
         "scan_scores": [c.score for c in found],
         "coarse_scores": [c.score for c in refined],
         "fine_scores": [c.score for c in finals],
@@ -236,6 +289,7 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
         "evaluations": int(sum(c.evaluations for c in refined)
                            + sum(c.evaluations for c in finals)
                            + sum(c.evaluations for c in by_drr)),
+        **limb_record,
     }
     seconds = {"scan": t1 - t0, "coarse": t2 - t1, "fine": t3 - t2 - t_drr, "drr": t_drr,
                "bones": t4 - t3}

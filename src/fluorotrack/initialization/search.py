@@ -20,7 +20,7 @@ or the trial's ``initial_pose``). The search (docs/initialization.md):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -93,6 +93,19 @@ class InitOptions:
     local_step_deg : float
         Spacing of that local sampling: the 26 neighbours of each seed on a grid of
         rotation vectors this far apart, then the 26 of the best at half the spacing.
+    drr_scan : int
+        Where ``drr`` is used: this many best distinct poses of the scan itself (by its
+        path-length score, no two within 5 mm and 10 deg) are scored once by ``drr``, and
+        the ``candidates`` best of them are refined beside the scan's own ``candidates``
+        (:func:`~.drr_choice.screen_scan`); 0: none. On the Autoscoper wrist's frame 0 the
+        radius's true place scored 0.55 in the scan, below a dozen wrong places (0.59-0.69),
+        but 0.75 by ``drr`` against 0.23-0.48 for those.
+    limb_axis : bool
+        The group's long axis lies along a limb that runs out of the image intensifier's
+        field (:mod:`~.limb`): the orientations searched are those of the whole sample
+        (``rotation_samples``) whose long axis is within ``orientation_deg`` of the limb's
+        axis found in the views, either way along it, any roll about it; the shift search
+        starts on that axis. False: the cone about the reference orientation.
     arrangement : str
         ``"meshes"``: the meshes are in one CT's coordinates (rest poses identity);
         ``"initial"``: the trial's ``initial_pose`` of every bone gives the arrangement;
@@ -116,6 +129,8 @@ class InitOptions:
     drr_screen: int = 12
     local_seeds: int = 4
     local_step_deg: float = 4.0
+    drr_scan: int = 0
+    limb_axis: bool = False
     arrangement: str = "meshes"
 
     def __post_init__(self) -> None:
@@ -129,7 +144,8 @@ class InitOptions:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name}: must be at least 1")
             setattr(self, name, int(getattr(self, name)))
-        for name in ("drr_candidates", "drr_evaluations", "drr_screen", "local_seeds"):
+        for name in ("drr_candidates", "drr_evaluations", "drr_screen", "local_seeds",
+                     "drr_scan"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name}: must be 0 or more")
             setattr(self, name, int(getattr(self, name)))
@@ -138,6 +154,8 @@ class InitOptions:
                 raise ValueError(f"{name}: must be positive")
         if not float(self.local_step_deg) > 0:
             raise ValueError("local_step_deg: must be positive")
+        if not isinstance(self.limb_axis, bool):
+            raise ValueError(f"limb_axis: {self.limb_axis!r} is not true or false")
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any] | None, *, source: str = "[init]"
@@ -244,6 +262,9 @@ def _group_pose(rotation: np.ndarray, group: BoneGroup, centre_world: np.ndarray
     return tf
 
 
+#: Group centres the shift search may return: ``allowed(points (N, 3)) -> (N,) bool``.
+Region = Callable[[np.ndarray], np.ndarray]
+
 #: Depths searched along a peak's ray either side of the reference centre, mm.
 RAY_HALF_LENGTH_MM = 150.0
 
@@ -274,7 +295,8 @@ def _px_per_mm(view: CoarseView, point: np.ndarray) -> float:
 
 
 def _translate(view_list: Sequence[CoarseView], group: BoneGroup, tf: np.ndarray,
-               peaks: int, keep: int) -> list[tuple[float, np.ndarray]]:
+               peaks: int, keep: int, allowed: Region | None = None
+               ) -> list[tuple[float, np.ndarray]]:
     """Best 3-D positions of the group (fixed orientation) from the views' shift maps.
 
     The ``peaks`` best shifts of each of the first two views are back-projected, and each
@@ -284,7 +306,8 @@ def _translate(view_list: Sequence[CoarseView], group: BoneGroup, tf: np.ndarray
     column 4 deg from the truth's orientation: the true place scored 0.54, the best pair
     0.45 at 83 mm). Returns up to ``keep`` (score, centre) pairs, best first, at least 5 mm
     apart: a chain of similar bones (vertebrae) also matches one bone further along it, and
-    only the finer stages tell the two apart.
+    only the finer stages tell the two apart. ``allowed``: only the centres it keeps (a
+    limb's tube, :meth:`~.limb.LimbAxis.inside`).
     """
     poses = group.poses(tf)
     centre = group.centre_world(tf)
@@ -303,6 +326,8 @@ def _translate(view_list: Sequence[CoarseView], group: BoneGroup, tf: np.ndarray
     total = np.zeros(len(X))
     for view, sm, c in zip(view_list, maps, c0, strict=True):
         total += sm.at(project(view.P, X) - c)
+    if allowed is not None:
+        total[~allowed(X)] = -len(view_list)
     out: list[tuple[float, np.ndarray]] = []
     for i in np.argsort(-total):
         if total[i] <= -len(view_list) + 1e-9:
@@ -321,13 +346,14 @@ def _distinct(a: np.ndarray, b: np.ndarray, group: BoneGroup, *, mm: float, deg:
 
 
 def _scan(view_list: Sequence[CoarseView], group: BoneGroup, rotations: Sequence[np.ndarray],
-          centre: np.ndarray, options: InitOptions) -> list[Candidate]:
+          centre: np.ndarray, options: InitOptions, allowed: Region | None = None
+          ) -> list[Candidate]:
     """Every rotation (world ``tf_world_group`` orientation) with its best positions."""
     found = []
     for rot in rotations:
         tf = _group_pose(rot, group, centre)
         for score, position in _translate(view_list, group, tf, options.peaks,
-                                          options.positions):
+                                          options.positions, allowed):
             found.append(Candidate(_group_pose(rot, group, position), score,
                                    scale_mm=options.coarse_mm, evaluations=1))
     return found
@@ -347,8 +373,8 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def local_orientations(view_list: Sequence[CoarseView], group: BoneGroup,
-                       found: Sequence[Candidate], centre: np.ndarray, options: InitOptions
-                       ) -> tuple[list[Candidate], int]:
+                       found: Sequence[Candidate], centre: np.ndarray, options: InitOptions,
+                       allowed: Region | None = None) -> tuple[list[Candidate], int]:
     """Sample the orientations around the scan's best candidates again, finer.
 
     The scan's orientations are about 10 deg apart within a 45 deg cone of 4000 samples; the
@@ -377,7 +403,7 @@ def local_orientations(view_list: Sequence[CoarseView], group: BoneGroup,
         turns = _grid_neighbours(step)
         next_seeds = []
         for seed in seeds:
-            new = _scan(view_list, group, [t @ seed for t in turns], centre, options)
+            new = _scan(view_list, group, [t @ seed for t in turns], centre, options, allowed)
             scanned += len(turns)
             out.extend(new)
             if new:
@@ -415,14 +441,20 @@ class Scan:
     orientations : int
         Orientations whose translation was searched: the sample's share of the cone plus
         the local orientations around the best (:func:`local_orientations`).
+    scanned : list of Candidate
+        Every pose the scan scored (all orientations, their best positions), unsorted:
+        for a ``drr`` screening of the scan itself (``drr_scan``).
     """
 
     candidates: list[Candidate]
     orientations: int
+    scanned: list[Candidate] = field(default_factory=list)
 
 
 def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
-                      reference: np.ndarray, options: InitOptions) -> Scan:
+                      reference: np.ndarray, options: InitOptions,
+                      rotations: np.ndarray | None = None, allowed: Region | None = None
+                      ) -> Scan:
     """Scan (steps 1-2): sampled orientations with their best positions, best first (distinct).
 
     Parameters
@@ -435,6 +467,12 @@ def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
         ``tf_world_group`` whose orientation is the cone's axis and whose centre is where the
         group is rendered before the shift search.
     options : InitOptions
+    rotations : (K, 3, 3) array, optional
+        World orientations of the group to scan instead of the cone about the reference's
+        (the limb's, :func:`~.limb.axis_orientations`).
+    allowed : callable, optional
+        ``allowed(points (N, 3)) -> (N,) bool``: the group centres the shift search may
+        return (the limb's tube); None: any.
 
     Returns
     -------
@@ -448,10 +486,13 @@ def scan_orientations(views: Mapping[str, CoarseView], group: BoneGroup,
     if len(view_list) < 2:
         raise InputError("init: the search needs at least two camera views")
     centre = group.centre_world(reference)
-    rotations = [rot @ reference[:3, :3] for rot in orientation_samples(options)]
-    found = _scan(view_list, group, rotations, centre, options)
-    local, local_scanned = local_orientations(view_list, group, found, centre, options)
-    return Scan(_select(found + local, group, options), len(rotations) + local_scanned)
+    if rotations is None:
+        rotations = np.array([rot @ reference[:3, :3] for rot in orientation_samples(options)])
+    found = _scan(view_list, group, rotations, centre, options, allowed)
+    local, local_scanned = local_orientations(view_list, group, found, centre, options,
+                                              allowed)
+    return Scan(_select(found + local, group, options), len(rotations) + local_scanned,
+                found + local)
 
 
 def group_score(views: Mapping[str, CoarseView], group: BoneGroup, tf: np.ndarray,
