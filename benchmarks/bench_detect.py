@@ -16,6 +16,10 @@ condition:
   opaque object in the beam), in view 1 or in both.
 - ``out_of_view``: one bone moved along view 1's image u axis until its centroid projects
   just outside that view.
+- ``returned_40mm``: one bone back after ``RETURN_GAP`` missing frames (its last good frames
+  are those before the gap, so the pose-jump rule allows 25 mm per frame of it), 40 mm
+  away in a random direction (a wrong place after an occlusion: what the arrangement rule
+  is for).
 
 The reference scores and contour supports (ratio rules) are those of the first frames'
 ``clean`` poses; the two earlier good frames (prediction, jump and correction rules) are the
@@ -47,7 +51,10 @@ from pathlib import Path
 import numpy as np
 
 CONDITIONS = ("clean", "displaced_3mm", "rotated_5deg", "blank", "occluded_one_view",
-              "occluded_both_views", "out_of_view")
+              "occluded_both_views", "out_of_view", "returned_40mm")
+
+#: Frames a bone of ``returned_40mm`` was missing before the judged frame.
+RETURN_GAP = 6
 
 
 def _trial(preset: str, binning: int, frames: int | None, seed: int) -> Path:
@@ -126,7 +133,21 @@ def _planted(cond: str, k: int, names: list[str], clean: dict, raw: dict, tracke
         return poses, _occlude(raw, tracker, name, clean[name], list(raw), pad), [name]
     elif cond == "out_of_view":
         poses[name] = _out_of_view(tracker, name, clean[name])
+    elif cond == "returned_40mm":
+        poses[name] = _turn(clean[name], centre, 40.0 * _unit(rng), np.zeros(3))
     return poses, raw, [name]
+
+
+def _good_frames(cond: str, k: int, names: list[str], clean: dict) -> dict:
+    """Each bone's earlier good frames: the two before ``k``; see ``returned_40mm``."""
+    before = [j for j in (k - 2, k - 1) if j >= 0]
+    if cond != "returned_40mm":
+        return {n: [(j, clean[j][n]) for j in before] for n in names}
+    gone = max(0, k - 1 - RETURN_GAP)
+    old = [j for j in (gone - 1, gone) if j >= 0]
+    back = names[k % len(names)]
+    return {n: [(j, clean[j][n]) for j in (old if n == back else sorted({*old, *before}))]
+            for n in names}
 
 
 def measure(folder: Path, *, reference: int, noise: float, pad: int, seed: int,
@@ -142,6 +163,7 @@ def measure(folder: Path, *, reference: int, noise: float, pad: int, seed: int,
     names = list(tracker.bones)
     truth = poses_by_bone(read_poses_csv(trial.truth))
     rng = np.random.default_rng(seed)
+    rng_returned = np.random.default_rng([seed, 40])  # the other conditions' draws as before
     clean = {}
     for k in range(trial.n_frames):
         clean[k] = {n: _turn(truth[n][k], tracker.bones[n].centroid,
@@ -156,13 +178,16 @@ def measure(folder: Path, *, reference: int, noise: float, pad: int, seed: int,
             ref[n][0].append(scores[n])
             ref[n][1].append(supports.get(n, float("nan")))
     counts = {c: {"planted": 0, "failed": 0, "low-score": 0, "beside": 0, "beside_flagged": 0,
-                  "reasons": {}} for c in CONDITIONS}
+                  "reasons": {}, "rules": {}, "alone": {}, "beside_rules": {}}
+              for c in CONDITIONS}
     last = trial.n_frames if judge is None else min(trial.n_frames, first + judge)
     for k in range(first, last):
         raw = tracker.raw_images(k)
-        good = {n: [(j, clean[j][n]) for j in (k - 2, k - 1) if j >= 0] for n in names}
         for cond in CONDITIONS:
-            poses, images, planted = _planted(cond, k, names, clean[k], raw, tracker, rng, pad)
+            poses, images, planted = _planted(
+                cond, k, names, clean[k], raw, tracker,
+                rng_returned if cond == "returned_40mm" else rng, pad)
+            good = _good_frames(cond, k, names, clean)
             status, _, _ = planted_statuses(tracker, k, images, poses, good, ref)
             row = counts[cond]
             for n, verdict in status.items():
@@ -173,13 +198,30 @@ def measure(folder: Path, *, reference: int, noise: float, pad: int, seed: int,
                         row[verdict.status] += 1
                         rule = verdict.reason.split(" ")[0] if verdict.reason else "?"
                         row["reasons"][rule] = row["reasons"].get(rule, 0) + 1
+                        _count_rules(row["rules"], verdict.reason, row["alone"])
                 else:
                     row["beside"] += 1
                     row["beside_flagged"] += verdict.status != "ok"
+                    if verdict.status != "ok":
+                        _count_rules(row["beside_rules"], verdict.reason)
     for row in counts.values():
         row["detected"] = (row["failed"] + row["low-score"]) / max(row["planted"], 1)
         row["beside_rate"] = row["beside_flagged"] / max(row["beside"], 1)
     return {"frames_judged": last - first, "bones": names, "conditions": counts}
+
+
+def _count_rules(counts: dict, reason: str, alone: dict | None = None) -> None:
+    """Count every rule of a reason (its ``; ``-joined parts, by their first word).
+
+    ``alone``: also counts the rule of a reason that has one rule only (what no other
+    rule would have flagged).
+    """
+    rules = {part.split(" ")[0].rstrip(":") for part in (reason or "?").split("; ")}
+    for rule in rules:
+        counts[rule] = counts.get(rule, 0) + 1
+    if alone is not None and len(rules) == 1:
+        rule = next(iter(rules))
+        alone[rule] = alone.get(rule, 0) + 1
 
 
 def plant_trial(src: Path, dst: Path, *, blank: tuple[int, ...], occluded: str,

@@ -22,6 +22,7 @@ import numpy as np
 from fluorotrack.models.sdf import penetration_depth
 from fluorotrack.registration.result import FrameResult
 from fluorotrack.registration.sanity import check_geometry, result_problems
+from fluorotrack.tracking.arrangement import centroids_of, update_pairs
 from fluorotrack.tracking.predict import constant_velocity
 from fluorotrack.tracking.recovery import TrackedFrame
 from fluorotrack.tracking.status import BoneStatus
@@ -95,7 +96,8 @@ def planted_statuses(
         The poses to judge (planted: displaced, outside a view, ...).
     good : mapping of str to sequence of (int, (4, 4) array)
         Each bone's earlier good frames, oldest first: the last two give the prediction
-        (the correction rules and the similarity's ROIs), the last one the jump rule. With
+        (the correction rules and the similarity's ROIs), the last one the jump rule; the
+        last frame two bones share, their arrangement reference (``ok`` there). With
         fewer than two, the bone is judged as a run's first frame (its start: ``poses``).
     reference : mapping of str to (scores, supports)
         Each bone's scores and contour supports of its first ``ok`` frames (the ratio
@@ -113,6 +115,12 @@ def planted_statuses(
     edge_pixels = {c: int(np.count_nonzero(e)) for c, e in prepared.edges.items()}
     state = {n: _BoneState(good=list(good[n]), history=list(reference[n][0]),
                            support=list(reference[n][1])) for n in tracker.bones}
+    # the arrangement rule's references: each pair at its last common good frame
+    frames = sorted({f for n in tracker.bones for f, _ in good[n]})
+    for f in frames:
+        at = {n: tf for n in tracker.bones for g, tf in good[n] if g == f}
+        update_pairs({n: st.pairs for n, st in state.items()}, f,
+                     centroids_of(tracker.bones, at))
     predicted, predictor = {}, {}
     for n, st in state.items():
         if len(st.good) < 2:

@@ -57,6 +57,7 @@ from fluorotrack.registration.solve import (
     RegistrationOptions,
     registrar_from_trial,
 )
+from fluorotrack.tracking.arrangement import centroids_of, check_arrangement, update_pairs
 from fluorotrack.tracking.hold import hold_collapsed, image_correlation
 from fluorotrack.tracking.landmarks import select_landmarks_for_bones
 from fluorotrack.tracking.motion_search import shifted_guess
@@ -102,6 +103,7 @@ class _BoneState:
     history: list[float] = field(default_factory=list)
     support: list[float] = field(default_factory=list)
     landmarks: np.ndarray | None = None
+    pairs: dict[str, tuple[int, float]] = field(default_factory=dict)  # arrangement refs
 
     def add_good(self, frame: int, tf: np.ndarray, score: float,
                  support: float | None = None, *, reference: bool = True) -> None:
@@ -313,6 +315,9 @@ class Tracker:
                                      float("nan") if score is None else score,
                                      (rec.get("support") or {}).get(name),
                                      reference=status == OK)
+        ok = {n: poses[(frame, n)] for n, status in rec["status"].items() if status == OK}
+        update_pairs({n: st.pairs for n, st in state.items()}, frame,
+                     centroids_of(self.bones, ok))
 
     def _predict(
         self, k: int, name: str, st: _BoneState, start: np.ndarray,
@@ -527,7 +532,8 @@ class Tracker:
                 verdict = BoneStatus(FAILED if name in result.unmeasurable else LOW_SCORE,
                                      "; ".join(flags))
             out[name] = (verdict, tf, score)
-        return out
+        return check_arrangement(out, self.bones, {n: st.pairs for n, st in state.items()},
+                                 self.options.status.max_arrangement_mm)
 
     def _summary(self, order: Sequence[int], records: Sequence[dict[str, Any]], resumed: int,
                  seconds: Sequence[float], out_dir: str | Path) -> TrackSummary:

@@ -27,7 +27,11 @@ The rules, applied in this order to each bone after its frame was registered (de
    - the registration left the prediction unchanged (``unrefined``: no image evidence
      refined this pose; a run of such frames is prediction only);
    - the bone penetrates a neighbour by more than ``max_penetration_mm``
-     (``models.sdf.penetration_depth`` as reported by the registration).
+     (``models.sdf.penetration_depth`` as reported by the registration);
+   - after the rules above, over the frame's bones: the bone breaks the arrangement, its
+     centroid distances to the other bones changed by more than ``max_arrangement_mm``
+     since each pair was last ``ok`` (:mod:`fluorotrack.tracking.arrangement`: a bone on
+     the wrong vertebra).
 5. ``ok`` otherwise.
 
 A failed bone has no row in ``poses.csv`` (never a made-up pose); the failure and its reason
@@ -84,6 +88,10 @@ class StatusRules:
         prediction.
     max_penetration_mm : float
         ``low-score`` when the bone penetrates a neighbour deeper than this.
+    max_arrangement_mm : float
+        A pair of bones whose centroid distance changed by more than this since both were
+        last ``ok`` is broken; the bone in the most broken pairs is ``low-score``
+        (:mod:`fluorotrack.tracking.arrangement`).
     """
 
     low_ratio: float = 0.8
@@ -98,6 +106,7 @@ class StatusRules:
     max_correction_mm: float = 10.0
     max_correction_deg: float = 10.0
     max_penetration_mm: float = 1.0
+    max_arrangement_mm: float = 10.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.fail_ratio <= self.low_ratio <= 1.0:
@@ -112,6 +121,8 @@ class StatusRules:
             raise ValueError("max_correction_mm and max_correction_deg must be positive")
         if not 0.0 <= self.support_ratio <= 1.0 or self.support_px <= 0:
             raise ValueError("need 0 <= support_ratio <= 1 and support_px > 0")
+        if not self.max_arrangement_mm > 0:
+            raise ValueError(f"max_arrangement_mm must be positive, got {self.max_arrangement_mm}")
 
 
 @dataclass(frozen=True)
