@@ -253,7 +253,6 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
                                   keep=options.candidates, frame=frame)
         by_scan_drr = [c for c in by_scan_drr
                        if len(distinct_alternatives(c, found, group)) == len(found)]
-        found = found + by_scan_drr
     t1 = time.perf_counter()
     refined = sorted((refine_candidate(coarse, group, c, 2.0 * options.coarse_mm, options)
                       for c in found), key=lambda c: -c.score)
@@ -264,19 +263,28 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     finals = sorted((refine_candidate(fine, group, c, 2.0 * options.fine_mm, options)
                      for c in refined[: options.fine_candidates]), key=lambda c: -c.score)
     best = finals[0]
-    ranked = finals + refined[options.fine_candidates:]
+    # the drr-screened scan poses go to the drr choice as they are: a path-length
+    # refinement would pull them back to the places the path-length score prefers
+    ranked = finals + by_scan_drr + refined[options.fine_candidates:]
     by_drr: list[Candidate] = []
     t_drr = time.perf_counter()
     if options.drr_candidates > 0 and uses_drr(registrar):
         best, by_drr = choose_with_drr(
             sub_registrar(registrar, group.names), images, group, ranked,
             count=options.drr_candidates, step_mm=2.0 * options.fine_mm,
-            max_evaluations=options.drr_evaluations, frame=frame, screen=options.drr_screen)
+            max_evaluations=options.drr_evaluations, frame=frame,
+            screen=options.drr_screen + len(by_scan_drr))
     t_drr = time.perf_counter() - t_drr
     alternatives = distinct_alternatives(best, ranked, group)
     confidence = _bone_margins(fine, group, best, alternatives)
     t3 = time.perf_counter()
-    bones = refine_bones(fine, group, best.tf_world_group, 2.0 * options.fine_mm, options)
+    if by_scan_drr and by_drr:
+        # chosen and refined by drr, the registration's own similarity: the path-length
+        # refinement of each bone moved the wrist's radius from 0.75 by drr to 35 deg off
+        bones = group.poses(best.tf_world_group)
+    else:
+        bones = refine_bones(fine, group, best.tf_world_group, 2.0 * options.fine_mm,
+                             options)
     t4 = time.perf_counter()
     record = {
         "orientations_scanned": scan.orientations,

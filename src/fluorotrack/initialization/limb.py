@@ -35,6 +35,10 @@ RIM_BAND = 0.03
 #: Opening of the subject's mask (radius, fraction of the field's diameter): what is
 #: thinner goes (slivers of a darker screen band along the rim, fingers).
 OPENING = 0.02
+#: The tube the bones' centres are kept in, as a multiple of the limb's half-width: the
+#: axis comes from the forearm near the rim, the bones' centres lie further in, and the
+#: Autoscoper wrist's ulna sat 22.3 mm from the axis in frame 0 with a half-width of 21.2.
+TUBE = 1.25
 #: Size of the reduced images the axis is found on (longer side, px).
 WORK_PX = 440
 
@@ -53,7 +57,8 @@ class LimbAxis:
         Per camera, the 2-D line in full-size pixels (point on the rim's crossing).
     radius_mm : float
         The limb's half-width near the rim (the smaller of the views', at ``point``): a
-        bone of the limb has its centre within this of the axis (:meth:`inside`).
+        bone of the limb has its centre within :data:`TUBE` times this of the axis
+        (:meth:`inside`).
     """
 
     point: np.ndarray
@@ -62,10 +67,11 @@ class LimbAxis:
     radius_mm: float = float("inf")
 
     def inside(self, points: np.ndarray) -> np.ndarray:
-        """Return which points (N, 3) lie within ``radius_mm`` of the axis."""
+        """Return which points (N, 3) lie within ``TUBE * radius_mm`` of the axis."""
         d = np.asarray(points, dtype=np.float64) - self.point
         along = d @ self.direction
-        return np.linalg.norm(d - along[:, None] * self.direction, axis=1) <= self.radius_mm
+        off = np.linalg.norm(d - along[:, None] * self.direction, axis=1)
+        return off <= TUBE * self.radius_mm
 
     def to_json(self) -> dict[str, Any]:
         """Plain values, for frames.jsonl."""

@@ -96,10 +96,10 @@ class InitOptions:
     drr_scan : int
         Where ``drr`` is used: this many best distinct poses of the scan itself (by its
         path-length score, no two within 5 mm and 10 deg) are scored once by ``drr``, and
-        the ``candidates`` best of them are refined beside the scan's own ``candidates``
-        (:func:`~.drr_choice.screen_scan`); 0: none. On the Autoscoper wrist's frame 0 the
-        radius's true place scored 0.55 in the scan, below a dozen wrong places (0.59-0.69),
-        but 0.75 by ``drr`` against 0.23-0.48 for those.
+        the ``candidates`` best of them join the ``drr`` choice (3b) as they are, beside
+        its ``drr_screen`` (:func:`~.drr_choice.screen_scan`); 0: none. On the
+        Autoscoper wrist's frame 0 the radius's true place scored 0.55 in the scan, below
+        a dozen wrong places (0.59-0.69), but 0.75 by ``drr`` against 0.23-0.48 for those.
     limb_axis : bool
         The group's long axis lies along a limb that runs out of the image intensifier's
         field (:mod:`~.limb`): the orientations searched are those of the whole sample
