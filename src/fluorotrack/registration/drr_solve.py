@@ -84,6 +84,8 @@ def register_drr(registrar: Any, prepared: PreparedFrame, problem: FrameProblem,
         parts: list[tuple[float, Any]] = [(1.0, term)]
         if penalised and penalty is not None:
             parts.append((1.0, penalty))
+        if problem.prior is not None:
+            parts.append((1.0, problem.prior))
         return FrameObjective(parts, len(bones))
 
     def levels() -> Iterator[Level]:

@@ -4,7 +4,9 @@ The parameters are six per bone relative to the initial pose, rotations in mm of
 bone's radius of gyration (:mod:`.solve`, "Parameters"); :class:`FrameProblem` maps them to
 poses and evaluates Eq. (2), ``I = sum_i S_i - 2 mu sum_pairs D_ab``, with the similarity
 it currently holds (``current``; the finite-difference path switches levels by replacing
-it) and, for :func:`~.optimizer.fd_bfgs`, the part of ``-I`` that one bone moves.
+it) and, for :func:`~.optimizer.fd_bfgs`, the part of ``-I`` that one bone moves. A
+``prior`` (:class:`~.prior.PosePrior`, set by ``FrameRegistrar.register``) adds its value to
+``I`` and each bone's part to that bone's block.
 
 **Fixed bones** (``fixed``: indices into the registrar's bones) have no parameters: ``x``
 holds six per free bone only, in the registrar's order, and a fixed bone stays exactly at
@@ -50,6 +52,7 @@ class FrameProblem:
         self.use_pen = opt.use_penalty and len(self.bones) > 1 and opt.mu > 0
         self.penalised = self.use_pen
         self.current: Any = None
+        self.prior: Any = None  # a PosePrior added to the objective (None: none)
         self.pairs: list[tuple[int, int]] = []
         self.partners: dict[int, list[tuple[int, int]]] = {i: [] for i in range(len(tf0))}
         self.fixed = tuple(sorted({int(i) for i in fixed}))
@@ -94,6 +97,8 @@ class FrameProblem:
         total = sum(self.current.score(i, tfs[i]) for i in range(len(self.bones)))
         if self.penalised:
             total -= 2.0 * self.mu * sum(self._depth(tfs, a, b) for a, b in self.pairs)
+        if self.prior is not None:
+            total += self.prior.value(tfs)
         return float(total)
 
     def fd_objective(self, x: np.ndarray) -> float:
@@ -110,12 +115,16 @@ class FrameProblem:
         value = self.current.score(i, tfs[i])
         if self.penalised:
             value -= 2.0 * self.mu * sum(self._depth(tfs, a, b) for a, b in self.partners[i])
-        return -value
+        return -value - self._prior_of(i, tfs[i])
+
+    def _prior_of(self, i: int, tf: Any) -> float:
+        return 0.0 if self.prior is None else self.prior.bone_value(i, tf)
 
     def image_block_objective(self, x: np.ndarray, block: int) -> float:
-        """``-S_i``: the image part of :meth:`block_objective`."""
+        """``-S_i`` (and the prior's part): :meth:`block_objective` without the penalty."""
         i = self.free[block]
-        return -self.current.score(i, self.poses_of(x, only=i)[i])
+        tf = self.poses_of(x, only=i)[i]
+        return -self.current.score(i, tf) - self._prior_of(i, tf)
 
     def block_penalty(self, x: np.ndarray, block: int) -> float:
         """Return the penalty part of :meth:`block_objective` (0 while not penalised)."""

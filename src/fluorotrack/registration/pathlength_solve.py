@@ -61,6 +61,8 @@ def register_pathlength(registrar: Any, prepared: PreparedFrame, problem: FrameP
         parts: list[tuple[float, Any]] = [(1.0, term)]
         if penalised and penalty is not None:
             parts.append((1.0, penalty))
+        if problem.prior is not None:
+            parts.append((1.0, problem.prior))
         return FrameObjective(parts, len(bones))
 
     def levels() -> Iterator[Level]:

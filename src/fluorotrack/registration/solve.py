@@ -351,7 +351,7 @@ class FrameRegistrar:
 
     def register(
         self, prepared: PreparedFrame, initial: Mapping[str, np.ndarray], *, frame: int = 0,
-        fixed: Sequence[str] = (),
+        fixed: Sequence[str] = (), prior: Any = None,
     ) -> FrameResult:
         """Register every bone of a prepared frame from initial poses.
 
@@ -370,6 +370,10 @@ class FrameRegistrar:
             Bones held at their initial poses: not optimised (their pose in the result is
             the initial pose itself) but obstacles of the penetration penalty, and in the
             ``drr`` similarity rendered in the others' context (:mod:`.frame_problem`).
+        prior : PosePrior, optional
+            A term added to the objective at every stage (:mod:`.prior`: tracking's temporal
+            refinement pulls bones towards their neighbours' interpolation); the result's
+            ``objective`` includes it, its ``scores`` do not.
 
         Returns
         -------
@@ -384,6 +388,7 @@ class FrameRegistrar:
         if set(fixed) >= set(names):
             raise InputError("fixed bones: every bone is fixed, nothing to register")
         problem = FrameProblem(self, tf0, fixed=[names.index(n) for n in fixed])
+        problem.prior = prior
         if self.options.use_analytic(self._analytic_terms()):
             return self._register_analytic(prepared, problem, before, frame=frame, start=start)
         sim = self.similarity(prepared, tf0)
