@@ -14,6 +14,12 @@ Figures (issue 6 acceptance):
   true``, ``tracking.motion_search``; the plain runs are their baselines);
   ``--fast-predictors`` picks the runs (``-noshift``: the search off),
   ``--fast-frames`` a shorter trial. Failed frames and errors of each, same run.
+- ``dynamic_refined``: with ``--dynamic-refine [KEY=VALUE,...]``, each dynamic run is
+  refined after tracking (the temporal refinement, ``tracking.refine``; the keys override
+  ``RefineOptions``, e.g. ``refine_weight=0.05,refine_sweeps=2``) and scored again: mean
+  per-axis error, worst bone-frame (distance, angle), bone-frames failed, seconds per frame
+  of tracking and of the pass, against issue 15's line (0.15 mm / 0.15 deg mean, none worse
+  than 0.5 mm / 0.5 deg, none failed). ``--dynamic-frames N``: only the first N frames.
 - seconds per frame of each run (wall time, this machine).
 
 Trials are simulated once into ``cache_dir()/bench-track/`` and reused, or given with
@@ -102,6 +108,50 @@ def _track(folder: Path, out: Path, predictor: str, *, frames: int | None = None
     return result
 
 
+def _refine(folder: Path, out: Path, predictor: str, keys: str, frames: int | None) -> dict:
+    """Track ``folder`` into ``out/tracked``, then refine it into ``out``; score both."""
+    from fluorotrack.io.trial import load_trial
+    from fluorotrack.tracking.loop import Tracker, TrackingOptions, frame_order
+    from fluorotrack.tracking.refine import RefineOptions, refine_run
+
+    trial = load_trial(folder)
+    options = replace(TrackingOptions.from_mapping((trial.options or {}).get("tracking", {})),
+                      predictor=predictor)
+    pairs = [kv.split("=", 1) for kv in keys.split(",") if kv]
+    refine = RefineOptions(**{**{k.strip(): json.loads(v) for k, v in pairs}, "refine": True})
+    n = trial.n_frames if frames is None else min(frames, trial.n_frames)
+    order = frame_order(0, n)
+    tracker = Tracker(trial, options=options)
+    t0 = time.perf_counter()
+    tracked = tracker.run(out / "tracked", order, overwrite=True)
+    t1 = time.perf_counter()
+    summary = refine_run(tracker, out, order, refine, tracked)
+    t2 = time.perf_counter()
+
+    def line(errors: dict, failed: int) -> dict:
+        t_axes = [errors[f"{a}_mean_mm"] for a in ("dx", "dy", "dz")]
+        r_axes = [errors[f"{a}_mean_deg"] for a in ("theta", "phi", "psi")]
+        return {"max_axis_mean_mm": float(np.max(t_axes)),
+                "max_axis_mean_deg": float(np.max(r_axes)),
+                "meets_issue_15": bool(failed == 0 and np.max(t_axes) <= 0.15
+                                       and np.max(r_axes) <= 0.15
+                                       and errors["worst_mm"] <= 0.5
+                                       and errors["worst_deg"] <= 0.5)}
+
+    before = _evaluate(trial, out / "tracked")
+    after = _evaluate(trial, out)
+    failed_before = sum(len(v) for v in tracked.failed_frames.values())
+    failed_after = sum(len(v) for v in summary.failed_frames.values())
+    return {"frames": n, "refine": {k: v for k, v in vars(refine).items()},
+            "tracked": {"errors": before, "bone_frames_failed": failed_before,
+                        "seconds_per_frame": (t1 - t0) / n, **line(before, failed_before)},
+            "refined": {"errors": after, "bone_frames_failed": failed_after,
+                        "seconds_per_frame": (t2 - t1) / n,
+                        "recovered": {b: v for b, v in summary.recovered_frames.items() if v},
+                        "refined_frames": sum(len(v) for v in summary.refined_frames.values()),
+                        **line(after, failed_after)}}
+
+
 def _print_errors(title: str, errors: dict) -> None:
     print(f"\n{title}", file=sys.stderr)
     head = "bone      " + "".join(f"{a:>11}" for a in AXES)
@@ -119,6 +169,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--binning", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--dynamic", default=None, help="existing spine4-dynamic trial folder")
+    parser.add_argument("--dynamic-refine", nargs="?", const="", default=None,
+                        metavar="KEY=VALUE,...", help="also refine each dynamic run (the "
+                        "temporal refinement; keys override RefineOptions)")
+    parser.add_argument("--dynamic-frames", type=int, default=None,
+                        help="with --dynamic-refine: only the first N frames")
     parser.add_argument("--fast", default=None, help="existing spine4-fast trial folder")
     parser.add_argument("--skip-dynamic", action="store_true")
     parser.add_argument("--skip-fast", action="store_true")
@@ -139,10 +194,22 @@ def main(argv: list[str] | None = None) -> dict:
     if args.smoke:
         folder = _trial("spine4-fast", 16, 2, args.seed, None)
         results["smoke_template"] = _track(folder, work / f"{folder.name}-template", "template")
+        results["smoke_refined"] = _refine(folder, work / f"{folder.name}-refine", "velocity",
+                                           "", None)
         return results
     if not args.skip_dynamic:
         folder = _trial("spine4-dynamic", args.binning, None, args.seed, args.dynamic)
         for predictor in args.dynamic_predictors.split(","):
+            if args.dynamic_refine is not None:
+                res = _refine(folder, work / f"{folder.name}-{predictor}-refine", predictor,
+                              args.dynamic_refine, args.dynamic_frames)
+                results[f"dynamic_refined_{predictor}"] = res
+                for part in ("tracked", "refined"):
+                    _print_errors(f"spine4-dynamic, {predictor}, {part} ({res['frames']} "
+                                  f"frames, {res[part]['bone_frames_failed']} bone-frames "
+                                  f"failed, {res[part]['seconds_per_frame']:.1f} s/frame): "
+                                  "mean |error|", res[part]["errors"])
+                continue
             res = _track(folder, work / f"{folder.name}-{predictor}", predictor)
             key = "dynamic" if predictor == "template" else f"dynamic_{predictor}"
             results[key] = res

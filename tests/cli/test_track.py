@@ -135,3 +135,30 @@ def test_direction_both(trial_dir, uninterrupted, tmp_path, capsys):
     assert [r.frame for r in rows] == [3, 4, 5]
     assert {r.extra["direction"] for r in rows} <= {"forward", "backward"}
     assert json.loads((tmp_path / "directions.json").read_text())["frames"] == [3, 6]
+
+
+def test_refine_kill_9_during_the_pass_then_resume_gives_identical_poses(trial_dir, tmp_path):
+    full, out = tmp_path / "full", tmp_path / "run"
+    args = ("--frames", "0:6", "--refine")
+    done = subprocess.run(_command(trial_dir, "-o", full, *args, "--json"),
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["refined_frames"]["E"] == [1, 2, 3, 4]  # both sides' neighbours
+    assert (full / "tracked" / "frames.jsonl").is_file()
+    assert _lines(full / "refine.jsonl") == 12  # 6 outlier steps, 6 prior steps
+    proc = subprocess.Popen(_command(trial_dir, "-o", out, *args), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while _lines(out / "refine.jsonl") < 8 and proc.poll() is None:  # in the prior's sweep
+        assert time.monotonic() < deadline, "the run did not reach the prior's sweep"
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert 8 <= _lines(out / "refine.jsonl") < 12 and not (out / "poses.csv").exists()
+    again = subprocess.run(_command(trial_dir, "-o", out, *args, "--resume"),
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert (out / "poses.csv").read_bytes() == (full / "poses.csv").read_bytes()
+    assert main(["track", str(trial_dir), "-o", str(full), "--frames", "0:6"]) == 2

@@ -40,6 +40,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="registration of each frame: analytic (joint L-BFGS-B on "
                         "analytic gradients) or fd (BFGS on finite differences); default: "
                         "the trial's [registration] optimizer, else fd")
+    parser.add_argument("--refine", action="store_true", default=None,
+                        help="after tracking, the temporal refinement: outliers re-solved "
+                        "from their neighbours, every frame again with a smoothness prior "
+                        "(OUTPUT/tracked holds the tracking run, OUTPUT/refine.jsonl the "
+                        "steps; default: the trial's [tracking] refine, else off)")
     parser.add_argument("--initial", type=Path, default=None, metavar="POSES_CSV",
                         help="take the first tracked frame's starting poses from this "
                         "poses.csv (e.g. a forward run's, to track backwards with --reverse)")
@@ -56,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         frames=args.frames, reverse=args.reverse, resume=args.resume, overwrite=args.overwrite,
         predictor="velocity" if args.no_template else args.predictor, initial=args.initial,
         direction=args.direction,
-        optimizer=args.optimizer,
+        optimizer=args.optimizer, refine=args.refine,
     )
     summary = track_trial(args.trial, args.output, options, reporter=ConsoleReporter())
     grid = Table(title="tracking", show_edge=False)

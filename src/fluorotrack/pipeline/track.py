@@ -36,6 +36,10 @@ class TrackOptions:
     optimizer : str or None
         ``analytic`` or ``fd`` (the registration of each frame); None: the trial's
         ``[registration] optimizer``, else the options' default.
+    refine : bool or None
+        Run the temporal refinement after tracking (:mod:`fluorotrack.tracking.refine`;
+        the tracking run then goes to ``OUT/tracked``); None: the trial's ``[tracking]
+        refine``.
     """
 
     frames: str | None = None
@@ -46,6 +50,7 @@ class TrackOptions:
     initial: Path | None = None
     direction: str = "forward"
     optimizer: str | None = None
+    refine: bool | None = None
 
 
 def initial_from(path: Path, frame: int, bones: list[str]) -> dict[str, Any]:
@@ -171,33 +176,65 @@ def track_frames(
         start, stop = frames.start, frames.stop
     order = frame_order(start, stop,
                         reverse=options.reverse or options.direction == "backward")
-    tracker = Tracker(trial, options=tracking, registration=_registration(trial, options))
+    from fluorotrack.tracking.refine import RefineOptions, refine_run, refine_steps
+    from fluorotrack.tracking.refine_output import TRACKED_NAME
+
+    refine = tracking.refine if options.refine is None else replace(
+        tracking.refine, refine=options.refine)
+    # the tracked run's settings leave the pass out: its options are refine.json's
+    tracker = Tracker(trial, options=replace(tracking, refine=RefineOptions()),
+                      registration=_registration(trial, options))
+    run_dir = out / TRACKED_NAME if refine.refine else out
+    held = _held_run(out)
+    if held is not None and held != refine.refine and not options.overwrite:
+        raise InputError(f"{out / 'track.json'}: the folder holds a run "
+                         f"{'with' if held else 'without'} the temporal refinement; use "
+                         f"{'--refine, ' if held else ''}--overwrite or another output folder")
     if initial is None:
-        initial = _starting_poses(trial, tracker, options, out, order, reporter)
+        initial = _starting_poses(trial, tracker, options, run_dir, order, reporter)
     else:
         initial = dict(initial)
     reporter.message(f"tracking {len(tracker.bones)} bone(s) through {len(order)} frame(s) of "
-                     f"{trial.name} ({tracking.predictor} prediction) into {out_dir}")
+                     f"{trial.name} ({tracking.predictor} prediction) into {run_dir}"
+                     + (", then refining them (temporal refinement)" if refine.refine else ""))
 
     def frame_done(record: dict[str, Any]) -> None:
         advance(1)
         if on_frame is not None:
             on_frame(record)
 
-    with reporter.progress("track", total=len(order) * (2 if both else 1)) as advance:
+    n_steps = len(refine_steps(order, refine.refine_sweeps)) if refine.refine else 0
+    with reporter.progress("track", total=len(order) * (2 if both else 1) + n_steps) as advance:
         if both:
-            summary = track_both(tracker, out, start, stop, resume=options.resume,
+            summary = track_both(tracker, run_dir, start, stop, resume=options.resume,
                                  overwrite=options.overwrite, initial=initial,
                                  on_frame=frame_done)
         else:
-            summary = tracker.run(out, order, resume=options.resume,
+            summary = tracker.run(run_dir, order, resume=options.resume,
                                   overwrite=options.overwrite, initial=initial,
                                   on_frame=frame_done)
+        if refine.refine:
+            summary = refine_run(tracker, out, order, refine, summary, resume=options.resume,
+                                 on_step=lambda rec: advance(1))
     stale = tracker.stale_lock
     if stale:
         reporter.message(f"[yellow]note:[/] took over the lock of a run that is gone (pid "
                          f"{stale.get('pid')}, since {stale.get('since')})")
     return summary
+
+
+def _held_run(out: Path) -> bool | None:
+    """Whether ``out`` holds a refined run (its ``track.json`` has ``refine``); None: no run."""
+    import json
+
+    path = out / "track.json"
+    if not path.is_file():
+        return None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None  # the run's own output reports it
+    return isinstance(doc, dict) and "refine" in doc
 
 
 def _starting_poses(trial: Any, tracker: Any, options: TrackOptions, out: Path,

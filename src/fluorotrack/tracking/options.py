@@ -15,6 +15,7 @@ from fluorotrack.errors import InputError
 from fluorotrack.registration.solve import RECOMMENDED_SETTINGS
 from fluorotrack.tracking.motion_search import ShiftOptions
 from fluorotrack.tracking.predict import TemplateOptions
+from fluorotrack.tracking.refine import RefineOptions
 from fluorotrack.tracking.status import StatusRules
 
 #: Predictor choices of a run (``[tracking] predictor`` or ``--predictor``).
@@ -62,6 +63,10 @@ class TrackingOptions:
         The image evidence of holding: the bone's pixels in its last good frame and at
         its prediction correlate below this in some view
         (:func:`~fluorotrack.tracking.hold.image_correlation`).
+    refine : RefineOptions
+        The temporal refinement after tracking (keys ``refine``, ``refine_weight``,
+        ``refine_mm``, ``refine_deg``, ``refine_window``, ``refine_outlier_mm``,
+        ``refine_outlier_deg``, ``refine_sweeps``: :mod:`fluorotrack.tracking.refine`).
     """
 
     predictor: str = "template"
@@ -72,6 +77,7 @@ class TrackingOptions:
     shift: ShiftOptions = field(default_factory=ShiftOptions)
     hold: bool = True
     hold_max_correlation: float = 0.5
+    refine: RefineOptions = field(default_factory=RefineOptions)
 
     def __post_init__(self) -> None:
         if self.recovery not in RECOVERY_MODES:
@@ -111,14 +117,16 @@ class TrackingOptions:
         tpl_keys = {f.name for f in fields(TemplateOptions)}
         status_keys = {f.name for f in fields(StatusRules)}
         shift_keys = {f.name for f in fields(ShiftOptions)}
-        unknown = sorted(set(table) - own - tpl_keys - status_keys - shift_keys)
+        refine_keys = {f.name for f in fields(RefineOptions)}
+        unknown = sorted(set(table) - own - tpl_keys - status_keys - shift_keys - refine_keys)
         if unknown:
             raise InputError(f"{source}: unknown key(s) {', '.join(unknown)}")
         try:
             template = TemplateOptions(**{k: v for k, v in table.items() if k in tpl_keys})
             status = StatusRules(**{k: v for k, v in table.items() if k in status_keys})
             shift = ShiftOptions(**{k: v for k, v in table.items() if k in shift_keys})
-            return cls(template=template, status=status, shift=shift,
+            refine = RefineOptions(**{k: v for k, v in table.items() if k in refine_keys})
+            return cls(template=template, status=status, shift=shift, refine=refine,
                        **{k: v for k, v in table.items() if k in own})
         except (TypeError, ValueError) as exc:
             raise InputError(f"{source}: {exc}") from None
@@ -128,7 +136,8 @@ class TrackingOptions:
         return {"predictor": self.predictor, "n_landmarks": self.n_landmarks,
                 "recovery": self.recovery, "hold": self.hold,
                 "hold_max_correlation": self.hold_max_correlation, **asdict(self.template),
-                **asdict(self.status), **asdict(self.shift)}
+                **asdict(self.status), **asdict(self.shift),
+                **asdict(self.refine)}
 
 
 def registration_table(trial: Any, similarity: str | None = None, *,
