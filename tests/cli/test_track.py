@@ -162,3 +162,22 @@ def test_refine_kill_9_during_the_pass_then_resume_gives_identical_poses(trial_d
     assert again.returncode == 0, again.stderr
     assert (out / "poses.csv").read_bytes() == (full / "poses.csv").read_bytes()
     assert main(["track", str(trial_dir), "-o", str(full), "--frames", "0:6"]) == 2
+
+
+def test_direction_both_then_refine(trial_dir, uninterrupted, tmp_path, capsys):
+    full, _ = uninterrupted
+    code = main(["track", str(trial_dir), "-o", str(tmp_path), "--frames", "3:6",
+                 "--direction", "both", "--initial", str(full / "poses.csv"),
+                 "--no-template", "--refine", "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["refined_frames"]["E"] == [4] and summary["failed_frames"]["E"] == []
+    assert (tmp_path / "tracked" / "directions.json").is_file()
+    rows = read_poses_csv(tmp_path / "poses.csv")
+    assert [r.frame for r in rows] == [3, 4, 5] and rows[1].extra["refine"] == "refined"
+    track = json.loads((tmp_path / "track.json").read_text())
+    forward = json.loads((tmp_path / "tracked" / "forward" / "track.json").read_text())
+    assert track["trial"] == forward["trial"] and track["refine_counts"]["E"]["refined"] == 1
+    frames = [json.loads(line) for line in (tmp_path / "frames.jsonl").read_text().splitlines()]
+    assert [f["frame"] for f in frames] == [3, 4, 5]
+    assert [s["pass"] for s in frames[1]["refine"]["steps"]] == ["outliers", "prior"]
