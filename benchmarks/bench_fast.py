@@ -17,6 +17,10 @@ Figures, all measured in the same run on the same frames:
   resolution): the binning-2 frames upsampled by 2 with the cameras rescaled to match, in a
   fresh process (its peak resident set, ``VmHWM``).
 
+``--final-point-px X`` adds the setting ``drr-analytic-fpX``: ``drr-analytic`` with the final
+level's points ``X`` working pixels apart (``drr_final_point_px``; the default 0 keeps
+``drr_point_px``, 1).
+
 ``--smoke``: single-L1 at binning 8 (a plain preset: quick to simulate), one frame, no memory
 run (figures mean nothing). ``--threads`` sets numba's threads (default: numba's, i.e. the cores).
 
@@ -39,14 +43,18 @@ import numpy as np
 AXES = ("dx_mm", "dy_mm", "dz_mm", "theta_deg", "phi_deg", "psi_deg")
 
 
-def _configs() -> dict[str, dict]:
+def _configs(final_point_px: list[float]) -> dict[str, dict]:
     from fluorotrack.registration.options import RECOMMENDED_SETTINGS, RECOMMENDED_WITH_VOLUMES
 
-    return {
-        "drr-analytic": {**RECOMMENDED_WITH_VOLUMES, "optimizer": "analytic"},
+    analytic = {**RECOMMENDED_WITH_VOLUMES, "optimizer": "analytic"}
+    configs = {
+        "drr-analytic": analytic,
         "drr-fd": {**RECOMMENDED_WITH_VOLUMES, "optimizer": "fd"},
         "pathlength-fd": {**RECOMMENDED_SETTINGS, "optimizer": "fd"},
     }
+    for px in final_point_px:
+        configs[f"drr-analytic-fp{px:g}"] = {**analytic, "drr_final_point_px": px}
+    return configs
 
 
 def _trial(preset: str, binning: int, frames: int, given: str | None, *, folder: str) -> Path:
@@ -171,11 +179,11 @@ def register_upsampled(trial_path: str, frame: int) -> None:
 
 
 def _table(runs: dict) -> str:
-    lines = [f"{'setting':<15}{'median s':>10}{'cpu s':>8}{'evals':>8}" + "".join(
+    lines = [f"{'setting':<20}{'median s':>10}{'cpu s':>8}{'evals':>8}" + "".join(
         f"{a:>11}" for a in AXES)]
     for name, run in runs.items():
         e = run["errors"]["per_axis"]
-        lines.append(f"{name:<15}{run['median_s']:>10.2f}{run['median_cpu_s']:>8.2f}"
+        lines.append(f"{name:<20}{run['median_s']:>10.2f}{run['median_cpu_s']:>8.2f}"
                      f"{run['evaluations_per_frame']:>8.0f}" + "".join(
                          f"{e[a]:>11.3f}" for a in AXES))
     return "\n".join(lines)
@@ -190,6 +198,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--configs", default=None, help="comma-separated subset of settings")
     parser.add_argument("--threads", type=int, default=None, help="numba threads")
     parser.add_argument("--no-memory", action="store_true")
+    parser.add_argument("--final-point-px", type=float, action="append", default=[],
+                        help="also drr-analytic with drr_final_point_px = this "
+                             "(setting drr-analytic-fpX; repeatable)")
     args = parser.parse_args(argv)
     if args.threads:
         import numba
@@ -201,7 +212,7 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         frames = args.frames
         trial = _trial("spine4-static-real", 2, frames, args.trial, folder="bench-fast")
-    configs = _configs()
+    configs = _configs(args.final_point_px)
     if args.smoke:
         configs.pop("pathlength-fd")
     if args.configs:

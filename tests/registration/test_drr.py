@@ -249,11 +249,36 @@ def test_mesh_fill_is_the_final_levels_only(phantoms, drr_cameras, lump, lump_vo
     assert totals["final"] > 1.1 * totals["fine"]
 
 
+def test_final_point_px_spaces_the_final_levels_points_only(phantoms, drr_cameras, lump,
+                                                            lump_volume):
+    """``drr_final_point_px`` sets the final level's point spacing (in its working pixels);
+    the fine level keeps ``drr_point_px``; the bone's integrated attenuation stays."""
+    images = render_frames(phantoms, drr_cameras, {"lump": lump}, {"lump": np.eye(4)}, seed=3)
+    got = {}
+    for final_px in (0.0, 2.0):
+        opts = RegistrationOptions(similarity="drr", drr_final_pixel_mm=0.5,
+                                   drr_final_point_px=final_px)
+        registrar = FrameRegistrar(drr_cameras, {"lump": lump}, options=opts,
+                                   volumes={"lump": lump_volume})
+        prepared = registrar.prepare(images, frame=0)
+        got[final_px] = {level: registrar.similarity(prepared, [np.eye(4)],
+                                                     final=level == "final").attenuations[0]
+                         for level in ("fine", "final")}
+    plain, wide = got[0.0], got[2.0]
+    assert wide["fine"].spacing_mm == plain["fine"].spacing_mm
+    # spacings are snapped to steps of 2.5 % (drr_levels)
+    assert wide["final"].spacing_mm == pytest.approx(2.0 * plain["final"].spacing_mm, rel=0.03)
+    assert len(wide["final"].points) < 0.2 * len(plain["final"].points)
+    assert wide["final"].total == pytest.approx(plain["final"].total, rel=0.03)
+
+
 def test_drr_level_options_are_checked():
     with pytest.raises(InputError, match="drr_coarse_step_mm"):
         RegistrationOptions(similarity="drr", drr_coarse_step_mm=0.0)
     with pytest.raises(InputError, match="drr_final_pixel_mm"):
         RegistrationOptions(similarity="drr", drr_final_pixel_mm=-1.0)
+    with pytest.raises(InputError, match="drr_final_point_px"):
+        RegistrationOptions(similarity="drr", drr_final_point_px=-1.0)
 
 
 def test_drr_two_bones_one_without_volume(phantoms, drr_cameras, lump_volume):

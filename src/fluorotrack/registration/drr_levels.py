@@ -183,7 +183,10 @@ class DrrLevels:
             pixel_mm = opt.drr_final_pixel_mm
         b = self.factor(pixel_mm, initial)
         cameras = {c: binned_camera(cam, b) for c, cam in self.cameras.items()}
-        spacing = opt.drr_point_px * b / self.px_per_mm(initial)
+        point_px = opt.drr_point_px
+        if final and opt.drr_final_pixel_mm > 0 and opt.drr_final_point_px > 0:
+            point_px = opt.drr_final_point_px
+        spacing = point_px * b / self.px_per_mm(initial)
         images = {}
         for c in self.cameras:
             binned = bin_image(frames[c], b)

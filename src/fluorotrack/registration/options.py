@@ -49,6 +49,7 @@ RECOMMENDED_WITH_VOLUMES: dict[str, Any] = {
     "similarity": "drr",
     "drr_point_px": 1.5,
     "drr_final_pixel_mm": 0.25,
+    "drr_final_point_px": 2.0,
     "drr_final_soft_tissue_hu": -100.0,
     "penalty_stages": "last",
     "penalty_tolerance_mm": 0.3,
@@ -180,6 +181,10 @@ class RegistrationOptions:
         Gaussian blur of the DRRs and of the frame at the working level, px.
     drr_point_px : float
         Spacing of the bone's attenuation points, in working pixels at the bones.
+    drr_final_point_px : float
+        That spacing at the final level (0: ``drr_point_px``). The final level's points
+        are most of a registration's cost (docs/registration.md, "Measured: the final
+        level's points").
     drr_measure : str
         ``"gradient"`` (gradient correlation) or ``"ncc"``.
     drr_margin_mm, drr_taper_mm : float
@@ -257,6 +262,7 @@ class RegistrationOptions:
     drr_final_step_mm: float = 0.25
     drr_sigma: float = 1.0
     drr_point_px: float = 1.0
+    drr_final_point_px: float = 0.0
     drr_measure: str = "gradient"
     drr_margin_mm: float = 0.0
     drr_taper_mm: float = 0.5
@@ -306,6 +312,8 @@ class RegistrationOptions:
                              ">= 0 and > 0")
         if not self.drr_point_px > 0:
             raise InputError("[registration] drr_point_px: must be > 0")
+        if self.drr_final_point_px < 0:
+            raise InputError("[registration] drr_final_point_px: must be >= 0 (0: drr_point_px)")
         if self.drr_margin_mm < 0 or self.drr_taper_mm < 0:
             raise InputError("[registration] drr_margin_mm, drr_taper_mm: must be >= 0")
         if self.drr_context_rounds < 1:
