@@ -146,3 +146,32 @@ def test_a_pass_interrupted_and_resumed_writes_the_same_bytes(planted, tmp_path)
                on_step=resumed.append)
     assert sum(1 for r in resumed if r.get("resumed")) == 8
     assert (cut / "poses.csv").read_bytes() == (full / "poses.csv").read_bytes()
+
+
+def test_a_re_solve_that_ends_further_from_the_fit_is_not_kept(planted, tmp_path, monkeypatch):
+    """The objective prefers a pose 6 mm away from the neighbours: the tracked pose stays."""
+    import fluorotrack.tracking.refine as refine
+
+    trial, _, tracker, summary, base = planted
+    out = tmp_path / "run"
+    shutil.copytree(base, out)
+    register = tracker.registrar.register
+    away = params_to_transform(np.array([0.0, 6.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(3))
+
+    def pushed(prepared, initial, **kwargs):
+        res = register(prepared, initial, **kwargs)
+        res.poses = {b: away @ tf for b, tf in res.poses.items()}
+        return res
+
+    monkeypatch.setattr(tracker.registrar, "register", pushed)
+    monkeypatch.setattr(refine, "frame_objective",
+                        lambda reg, prep, starts, result: 2.0 if hasattr(result, "scores")
+                        else 1.0)  # the re-solve (a FrameResult) always scores higher
+    refine_run(tracker, out, range(6), RefineOptions(refine=True, refine_sweeps=0), summary)
+    steps = [json.loads(line) for line in (out / "refine.jsonl").read_text().splitlines()]
+    entry = steps[3]["outliers"]["E"]
+    assert entry["kept"] == "tracked" and entry["why"] == "further from the fit"
+    assert entry["resolved_distance_mm"] > entry["distance_mm"]
+    tracked = {r.frame: r for r in read_poses_csv(out / "tracked" / "poses.csv")}
+    rows = {r.frame: r for r in read_poses_csv(out / "poses.csv")}
+    np.testing.assert_array_equal(rows[3].tf_world_bone, tracked[3].tf_world_bone)

@@ -13,7 +13,10 @@ looks at every bone's poses over time, in two parts:
    the others from their tracked poses, and the result is kept when its objective
    (:func:`~.recovery.frame_objective`: Eq. 2 with one similarity term, its ROIs fixed by
    those starts, minus the penetration beyond the tolerance) is higher than the tracked
-   poses'; ties go to the tracked poses. A frame whose views fail status rule 1 (no edges:
+   poses' and every flagged bone ends no further from its fit than its tracked pose was
+   (or within the outlier thresholds; a failed bone: within them): where the objective
+   prefers a pose away from the neighbours, the objective is what is in doubt. Ties go to
+   the tracked poses. A frame whose views fail status rule 1 (no edges:
    a blank frame) is left as it is.
 2. **Prior** (``refine_sweeps`` sweeps over the frames, in frame order). Every frame is
    registered again from its current poses with a smoothness prior
@@ -363,12 +366,22 @@ class Refiner:
         if len(current) == len(self.names):
             old = frame_objective(self.registrar, prepared, starts,
                                   _tracked_result(self.registrar, current, list(res.penetration)))
-        keep = bool(np.isfinite(new) and (not np.isfinite(old) or new > old))
+        better = bool(np.isfinite(new) and (not np.isfinite(old) or new > old))
+        away = {b: pose_jump(np.asarray(res.poses[b], dtype=np.float64), e["start"],
+                             self.centres[b]) for b, e in flagged.items()}
+        nearer = all(self._ratio(*away[b]) <= max(1.0, self._ratio(
+            e.get("distance_mm", np.inf), e.get("distance_deg", np.inf)) if b in current
+            else 1.0) for b, e in flagged.items())
+        keep = better and nearer
+        why = None if keep else ("a lower objective" if not better else "further from the fit")
         rec["outliers"] = {b: {**_public(e), "objective_tracked": old,
                                "objective_resolved": new,
                                "score_tracked": state.score[b].get(k),
                                "score_resolved": res.scores.get(b),
-                               "kept": "resolved" if keep else "tracked"}
+                               "resolved_distance_mm": away[b][0],
+                               "resolved_distance_deg": away[b][1],
+                               "kept": "resolved" if keep else "tracked",
+                               **({"why": why} if why else {})}
                            for b, e in flagged.items()}
         if not keep:
             return rec
@@ -379,6 +392,10 @@ class Refiner:
                                         res.scores.get(b))
             rec["outliers"][b]["status"] = status[b]
         return self._frame_out(rec, poses, status, res.scores)
+
+    def _ratio(self, mm: float, deg: float) -> float:
+        """Distance from a fit over the outlier thresholds (the larger of mm and deg)."""
+        return max(mm / self.options.refine_outlier_mm, deg / self.options.refine_outlier_deg)
 
     def _status_of(self, state: _State, b: str, tf: np.ndarray, fit: np.ndarray,
                    score: Any) -> str:
