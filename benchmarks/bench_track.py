@@ -21,10 +21,11 @@ Figures (issue 6 acceptance):
   of tracking and of the pass, against issue 15's line (0.15 mm / 0.15 deg mean, none worse
   than 0.5 mm / 0.5 deg, none failed). ``--dynamic-frames N``: only the first N frames.
   Measured (docs/tracking.md, "Temporal refinement"; the same track-then-refine through
-  ``track --refine``, scored by score_poses): spine4-dynamic-real, binning 4, frames 0-19,
-  template prediction, load 9-15: per-axis means tracked 0.838/0.446/0.228 mm,
-  0.970/1.103/1.021 deg, refined 0.803/0.380/0.215 mm, 0.936/1.011/1.012 deg; worst
-  11.68 mm / 8.99 deg -> 11.68 / 7.79; none failed; 67.6 s/frame tracking + 59.0 the pass.
+  ``track --refine``, scored by score_poses): spine4-dynamic-real, binning 4, all 36
+  frames, template prediction: per-axis means tracked 1.657/0.526/0.292 mm,
+  1.313/1.239/1.038 deg, refined 1.637/0.456/0.244 mm, 1.241/1.328/1.067 deg; worst
+  15.11 mm / 8.99 deg -> 15.27 / 8.39; none failed; 86.8 s/frame tracking (load 9-15),
+  the pass one registration per frame plus one per flagged frame.
 - seconds per frame of each run (wall time, this machine).
 
 Trials are simulated once into ``cache_dir()/bench-track/`` and reused, or given with
