@@ -146,9 +146,7 @@ def choose_with_drr(registrar: Any, images: Any, group: BoneGroup,
     prepared = registrar.prepare(images, frame=frame)
     chosen = finalists(ranked, group, max(count, screen))
     if len(chosen) > count:
-        scored = [(refine_with_drr(registrar, prepared, group, c, step_mm=step_mm,
-                                   max_evaluations=0).score, i) for i, c in enumerate(chosen)]
-        chosen = [chosen[i] for _, i in sorted(scored, key=lambda t: -t[0])[:count]]
+        chosen = _best_by_one_drr_score(registrar, prepared, group, chosen, count)
     refined = sorted((refine_with_drr(registrar, prepared, group, c, step_mm=step_mm,
                                       max_evaluations=max_evaluations)
                       for c in chosen), key=lambda c: -c.score)
@@ -188,6 +186,17 @@ def screen_scan(registrar: Any, images: Any, group: BoneGroup, scanned: Sequence
         return []
     prepared = registrar.prepare(images, frame=frame)
     chosen = finalists(sorted(scanned, key=lambda c: -c.score), group, count)
+    return _best_by_one_drr_score(registrar, prepared, group, chosen, keep)
+
+
+def _best_by_one_drr_score(registrar: Any, prepared: Any, group: BoneGroup,
+                           chosen: Sequence[Candidate], keep: int) -> list[Candidate]:
+    """Return the ``keep`` of ``chosen`` that ``drr`` scores best, each scored once as it is.
+
+    With no evaluations the refinement only scores the candidate (its step is unused); the
+    candidates are returned unchanged (their own scores kept), best ``drr`` score first,
+    ties in ``chosen``'s order.
+    """
     scored = [(refine_with_drr(registrar, prepared, group, c, step_mm=1.0,
                                max_evaluations=0).score, i) for i, c in enumerate(chosen)]
     return [chosen[i] for _, i in sorted(scored, key=lambda t: -t[0])[:keep]]
