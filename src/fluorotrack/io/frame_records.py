@@ -174,20 +174,48 @@ def read_frame_records(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     InputError
         A complete line that is not a JSON object with a ``frame``.
     """
-    path = Path(path)
-    if not path.exists():
-        return []
-    text = path.read_bytes().decode("utf-8", errors="replace")
-    lines = text.split("\n")[:-1]  # the part after the last newline is cut off
     records = []
-    for no, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            raise InputError(f"{path}: line {no} is not JSON") from None
+    for no, rec in read_json_lines(path, skip_blank=True):
         if not isinstance(rec, dict) or "frame" not in rec:
             raise InputError(f"{path}: line {no} is not a frame record")
         records.append(FrameRecord.from_json(rec, source=f"{path}: line {no}").to_json())
     return records
+
+
+def read_json_lines(path: str | os.PathLike[str], *,
+                    skip_blank: bool = False) -> list[tuple[int, Any]]:
+    """Parse the whole lines of a JSON-lines file; the part after the last newline is ignored.
+
+    The files written one fsynced line at a time (``frames.jsonl``, ``refine.jsonl``): a run
+    killed while writing leaves a cut-off last line, which is not a record yet.
+
+    Parameters
+    ----------
+    path : path-like
+        The file (missing: no lines).
+    skip_blank : bool, optional
+        Leave out lines of only white space (otherwise they are errors).
+
+    Returns
+    -------
+    list of (int, object)
+        The line's number (from 1) and its parsed value, per complete line.
+
+    Raises
+    ------
+    InputError
+        A complete line that is not JSON.
+    """
+    path = Path(path)
+    if not path.exists():
+        return []
+    lines = path.read_bytes().decode("utf-8", errors="replace").split("\n")[:-1]
+    out = []
+    for no, line in enumerate(lines, start=1):
+        if skip_blank and not line.strip():
+            continue
+        try:
+            out.append((no, json.loads(line)))
+        except json.JSONDecodeError:
+            raise InputError(f"{path}: line {no} is not JSON") from None
+    return out

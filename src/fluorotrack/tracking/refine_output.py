@@ -41,7 +41,12 @@ from typing import Any
 
 from fluorotrack.errors import InputError
 from fluorotrack.io._files import atomic_path, atomic_write_json, atomic_write_text, dumps_json
-from fluorotrack.io.frame_records import FRAME_FORMAT, dumps_record, read_frame_records
+from fluorotrack.io.frame_records import (
+    FRAME_FORMAT,
+    dumps_record,
+    read_frame_records,
+    read_json_lines,
+)
 from fluorotrack.io.poses import PoseRow, write_poses_csv
 from fluorotrack.io.run_folder import OutputLock
 
@@ -91,15 +96,8 @@ def refined_records(tracked: Sequence[dict[str, Any]], steps: Sequence[dict[str,
 
 def read_steps(path: Path) -> list[dict[str, Any]]:
     """Return the whole lines of a ``refine.jsonl`` (a cut-off last line is left out)."""
-    if not path.exists():
-        return []
-    lines = path.read_bytes().decode("utf-8", errors="replace").split("\n")[:-1]
     out = []
-    for no, line in enumerate(lines, start=1):
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            raise InputError(f"{path}: line {no} is not JSON") from None
+    for no, rec in read_json_lines(path):
         if not isinstance(rec, dict) or rec.get("format") != REFINE_FORMAT:
             raise InputError(f"{path}: line {no} is not a {REFINE_FORMAT} record")
         out.append(rec)
