@@ -185,11 +185,11 @@ def track_frames(
     tracker = Tracker(trial, options=replace(tracking, refine=RefineOptions()),
                       registration=_registration(trial, options))
     run_dir = out / TRACKED_NAME if refine.refine else out
-    held = _held_run(out)
-    if held is not None and held != refine.refine and not options.overwrite:
+    refined = _refined_run(out)
+    if refined is not None and refined != refine.refine and not options.overwrite:
         raise InputError(f"{out / 'track.json'}: the folder holds a run "
-                         f"{'with' if held else 'without'} the temporal refinement; use "
-                         f"{'--refine, ' if held else ''}--overwrite or another output folder")
+                         f"{'with' if refined else 'without'} the temporal refinement; use "
+                         f"{'--refine, ' if refined else ''}--overwrite or another output folder")
     if initial is None:
         initial = _starting_poses(trial, tracker, options, run_dir, order, reporter)
     else:
@@ -223,7 +223,7 @@ def track_frames(
     return summary
 
 
-def _held_run(out: Path) -> bool | None:
+def _refined_run(out: Path) -> bool | None:
     """Whether ``out`` holds a refined run (its ``track.json`` has ``refine``); None: no run."""
     import json
 

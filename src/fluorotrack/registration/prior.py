@@ -63,13 +63,16 @@ class PosePrior:
         e = rotvec_from_rotation(tf[:3, :3] @ target[:3, :3].T)
         return d, e
 
+    def _terms(self, i: int, tf: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """Bone ``i``'s value at ``tf`` and its translation and rotation gradients."""
+        d, e = self._offsets(i, tf)
+        w = self.weights[i]
+        value = -w * (float(d @ d) / self.sigma_mm**2 + float(e @ e) / self.sigma_rad**2)
+        return value, -2.0 * w * d / self.sigma_mm**2, -2.0 * w * e / self.sigma_rad**2
+
     def bone_value(self, i: int, tf: np.ndarray) -> float:
         """Return bone ``i``'s part of the value at pose ``tf`` (0 without a target)."""
-        if i not in self.targets:
-            return 0.0
-        d, e = self._offsets(i, tf)
-        return -self.weights[i] * (float(d @ d) / self.sigma_mm**2
-                                   + float(e @ e) / self.sigma_rad**2)
+        return self._terms(i, tf)[0] if i in self.targets else 0.0
 
     def value(self, poses: Sequence[np.ndarray]) -> float:
         """Return the sum of the bones' parts (higher is better: at most 0)."""
@@ -80,9 +83,6 @@ class PosePrior:
         grad = np.zeros((len(poses), 6))
         total = 0.0
         for i in self.targets:
-            d, e = self._offsets(i, poses[i])
-            w = self.weights[i]
-            total -= w * (float(d @ d) / self.sigma_mm**2 + float(e @ e) / self.sigma_rad**2)
-            grad[i, :3] = -2.0 * w * d / self.sigma_mm**2
-            grad[i, 3:] = -2.0 * w * e / self.sigma_rad**2
+            value, grad[i, :3], grad[i, 3:] = self._terms(i, poses[i])
+            total += value
         return total, grad
