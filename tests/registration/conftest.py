@@ -16,6 +16,7 @@ from fluorotrack.geometry.camera import Camera
 from fluorotrack.imaging.drr import RayGeometry, render_drr
 from fluorotrack.models.bone import BoneModel
 from fluorotrack.models.sdf import SignedDistanceField
+from fluorotrack.models.volume import Volume
 
 
 def look_at_camera(name, source, target, up, *, sdd=1500.0, pixel=1.0, size=(320, 320)):
@@ -117,6 +118,26 @@ def perturb(tf, centre, rng, mm=2.0, deg=2.0):
     return compose(params_to_transform(np.concatenate([d, a]), centre), tf)
 
 
+def log_converted(images):
+    """16-bit frames log-converted as the ``pathlength`` mode assumes (linear in the line
+    integral, bone dark), as the simulator writes them."""
+    return {c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
+                       ).astype(np.uint16) for c, im in images.items()}
+
+
+def hu_volume(bone, spacing=1.0, texture=120.0):
+    """The bone's CT in HU on a grid of ``spacing`` mm (model coordinates): a dense 1.5 mm
+    cortex (1100), an interior of 350 plus a sine texture of amplitude ``texture`` (0: uniform)
+    and soft tissue (40) around it."""
+    sdf = SignedDistanceField.from_mesh(bone.vertices, bone.faces, spacing=spacing, margin=4.0)
+    idx = np.stack(np.meshgrid(*[np.arange(n) for n in sdf.shape], indexing="ij"), -1)
+    pts = sdf.origin + spacing * idx
+    interior = 350.0 + texture * np.sin(pts[..., 0] / 3.0) * np.cos(pts[..., 1] / 4.0)
+    inside = np.where(sdf.values > -1.5, 1100.0, interior)
+    hu = np.where(sdf.values <= 0, inside, 40.0)
+    affine = np.diag([spacing, spacing, spacing, 1.0])
+    affine[:3, 3] = sdf.origin
+    return Volume(data=hu.astype(np.float32), affine=affine)
 
 
 @pytest.fixture(scope="session")
@@ -125,6 +146,7 @@ def phantoms():
     return types.SimpleNamespace(
         look_at_camera=look_at_camera, make_cameras=make_cameras, make_bone=make_bone,
         render_images=render_images, perturb=perturb, rays_of=rays_of,
+        log_converted=log_converted, hu_volume=hu_volume,
     )
 
 

@@ -15,8 +15,6 @@ from fluorotrack.models.bone_volume import (
     bone_attenuation,
     mask_weight,
 )
-from fluorotrack.models.sdf import SignedDistanceField
-from fluorotrack.models.volume import Volume
 from fluorotrack.registration.bone_status import bone_status
 from fluorotrack.registration.contours import Roi
 from fluorotrack.registration.drr_levels import bin_image, binned_camera
@@ -24,23 +22,6 @@ from fluorotrack.registration.drr_render import depth_projection, splat_drr
 from fluorotrack.registration.drr_similarity import attenuation_candidates
 from fluorotrack.registration.penalty import PenetrationPenalty
 from fluorotrack.registration.solve import FrameRegistrar, RegistrationOptions
-
-
-def _hu(distance, points):
-    """A bone with a dense 1.5 mm cortex, a textured interior and soft tissue around it."""
-    texture = 120.0 * np.sin(points[..., 0] / 3.0) * np.cos(points[..., 1] / 4.0)
-    inside = np.where(distance > -1.5, 1100.0, 350.0 + texture)
-    return np.where(distance <= 0, inside, 40.0 + 0.0 * distance)
-
-
-def hu_volume(bone, spacing):
-    """The bone's CT in HU on a grid of ``spacing`` mm (model coordinates)."""
-    sdf = SignedDistanceField.from_mesh(bone.vertices, bone.faces, spacing=spacing, margin=4.0)
-    idx = np.stack(np.meshgrid(*[np.arange(n) for n in sdf.shape], indexing="ij"), -1)
-    pts = sdf.origin + spacing * idx
-    affine = np.diag([spacing, spacing, spacing, 1.0])
-    affine[:3, 3] = sdf.origin
-    return Volume(data=_hu(sdf.values, pts).astype(np.float32), affine=affine)
 
 
 def render_frames(phantoms, cameras, bones, poses, *, seed=0, bright=False, bits=16,
@@ -53,7 +34,7 @@ def render_frames(phantoms, cameras, bones, poses, *, seed=0, bright=False, bits
         for bname, bone in bones.items():
             fine = bone.extra.get("test_fine_hu")
             if fine is None:
-                fine = hu_volume(bone, 0.4)
+                fine = phantoms.hu_volume(bone, 0.4)
                 bone.extra["test_fine_hu"] = fine
             mu = (MU_WATER_PER_MM * np.maximum(fine.data - 40.0, 0) / 1000.0).astype(np.float32)
             render_drr(mu, fine.affine, phantoms.rays_of(cam), tf_world_volume=poses[bname],
@@ -78,8 +59,8 @@ def drr_cameras(phantoms):
 
 
 @pytest.fixture(scope="module")
-def lump_volume(lump):
-    return hu_volume(lump, 1.0)
+def lump_volume(phantoms, lump):
+    return phantoms.hu_volume(lump, 1.0)
 
 
 def test_mask_weight_margin_and_taper():
@@ -288,8 +269,8 @@ def test_drr_two_bones_one_without_volume(phantoms, drr_cameras, lump_volume):
     bones = {"a": a, "b": b}
     truth = {"a": np.eye(4), "b": np.eye(4)}
     images = render_frames(phantoms, drr_cameras, bones, truth, seed=4)
-    res, _ = _register(phantoms, drr_cameras, bones, {"a": hu_volume(a, 1.0)}, images, seed=6,
-                       drr_coarse_pixel_mm=0.0)
+    res, _ = _register(phantoms, drr_cameras, bones, {"a": phantoms.hu_volume(a, 1.0)}, images,
+                       seed=6, drr_coarse_pixel_mm=0.0)
     t, r = _errors(res.poses["a"], a.centroid)
     assert t < 0.25 and r < 0.5, (t, r)
     t, r = _errors(res.poses["b"], b.centroid)

@@ -5,24 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fluorotrack.models.sdf import SignedDistanceField
-from fluorotrack.models.volume import Volume
 from fluorotrack.registration.drr_gradient import DrrTerm
 from fluorotrack.registration.objective import central_difference_gradient
 from fluorotrack.registration.solve import FrameRegistrar, RegistrationOptions
-
-
-def _hu_volume(bone, spacing=1.0):  # noqa: ANN001, ANN202
-    """Dense 1.5 mm cortex, a textured interior, soft tissue around (model coordinates)."""
-    sdf = SignedDistanceField.from_mesh(bone.vertices, bone.faces, spacing=spacing, margin=4.0)
-    idx = np.stack(np.meshgrid(*[np.arange(n) for n in sdf.shape], indexing="ij"), -1)
-    pts = sdf.origin + spacing * idx
-    texture = 120.0 * np.sin(pts[..., 0] / 3.0) * np.cos(pts[..., 1] / 4.0)
-    inside = np.where(sdf.values > -1.5, 1100.0, 350.0 + texture)
-    hu = np.where(sdf.values <= 0, inside, 40.0)
-    affine = np.diag([spacing, spacing, spacing, 1.0])
-    affine[:3, 3] = sdf.origin
-    return Volume(data=hu.astype(np.float32), affine=affine)
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +20,7 @@ def scene(phantoms):  # noqa: ANN001, ANN201
     images = phantoms.render_images(cameras, bones, truth, seed=3)
     opts = RegistrationOptions(similarity="drr", drr_coarse_pixel_mm=0.0, drr_pixel_mm=1.0)
     registrar = FrameRegistrar(cameras, bones, options=opts,
-                               volumes={n: _hu_volume(b) for n, b in bones.items()})
+                               volumes={n: phantoms.hu_volume(b) for n, b in bones.items()})
     prepared = registrar.prepare(images, frame=0)
     rng = np.random.default_rng(5)
     start = [phantoms.perturb(np.eye(4), b.centroid, rng) for b in bones.values()]

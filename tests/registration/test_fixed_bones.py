@@ -12,21 +12,11 @@ import numpy as np
 import pytest
 
 from fluorotrack.errors import InputError
-from fluorotrack.models.sdf import SignedDistanceField, penetration_depth
-from fluorotrack.models.volume import Volume
+from fluorotrack.models.sdf import penetration_depth
 from fluorotrack.registration.solve import FrameRegistrar, RegistrationOptions
 
 PATHS = [("paper", "fd"), ("pathlength", "fd"), ("pathlength", "analytic"), ("drr", "fd"),
          ("drr", "analytic")]
-
-
-def _hu_volume(bone, spacing=1.0):  # noqa: ANN001, ANN202
-    """Dense 1.5 mm cortex, a uniform interior, soft tissue around (model coordinates)."""
-    sdf = SignedDistanceField.from_mesh(bone.vertices, bone.faces, spacing=spacing, margin=4.0)
-    hu = np.where(sdf.values <= 0, np.where(sdf.values > -1.5, 1100.0, 350.0), 40.0)
-    affine = np.diag([spacing, spacing, spacing, 1.0])
-    affine[:3, 3] = sdf.origin
-    return Volume(data=hu.astype(np.float32), affine=affine)
 
 
 @pytest.fixture(scope="module")
@@ -37,10 +27,8 @@ def scene(phantoms):  # noqa: ANN001, ANN201
     into_b = np.eye(4)
     into_b[1, 3] = 5.0
     images = phantoms.render_images(cameras, bones, {"a": into_b, "b": np.eye(4)}, seed=2)
-    log_images = {  # the pathlength mode's log-converted frames (bone dark)
-        c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
-                   ).astype(np.uint16) for c, im in images.items()}
-    volumes = {n: _hu_volume(b) for n, b in bones.items()}
+    log_images = phantoms.log_converted(images)  # the pathlength mode's frames
+    volumes = {n: phantoms.hu_volume(b, texture=0.0) for n, b in bones.items()}
     return cameras, bones, images, log_images, volumes
 
 

@@ -29,12 +29,6 @@ def _errors(tf, truth, centre):
     return float(np.linalg.norm(p - q)), float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
 
 
-def _log(images):
-    # pathlength registration assumes log-converted frames (bone dark), as the simulator's
-    return {c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
-                       ).astype(np.uint16) for c, im in images.items()}
-
-
 def _picks(bone, tf, cameras, rows):
     pts = bone.vertices[rows]
     world = pts @ tf[:3, :3].T + tf[:3, 3]
@@ -94,7 +88,7 @@ def twin_scene(phantoms, cameras):
     # the lower bone has moved a little relative to the upper one (a joint)
     joint = params_to_transform(np.array([0.8, 0.0, -0.5, 0.0, 0.03, 0.0]), b.centroid)
     truth = {"upper": move, "lower": compose(move, joint)}
-    images = _log(phantoms.render_images(cameras, bones, truth, seed=3))
+    images = phantoms.log_converted(phantoms.render_images(cameras, bones, truth, seed=3))
     return bones, truth, images
 
 

@@ -149,8 +149,7 @@ def test_local_orientations_come_closer_to_the_truth_than_the_sample(phantoms, c
     bones = {"lump": bone}
     truth = params_to_transform(np.array([3.0, -2.0, 2.0, 0.05, -0.03, 0.04]), bone.centroid)
     images = phantoms.render_images(cameras, bones, {"lump": truth}, seed=2)
-    images = {c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
-                         ).astype(np.uint16) for c, im in images.items()}
+    images = phantoms.log_converted(images)
     registrar = FrameRegistrar(cameras, bones,
                                options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
     group = BoneGroup(["lump"], [bone], [np.eye(4)])

@@ -168,11 +168,7 @@ def test_contour_offset_draws_the_shrunken_mesh(fine_cameras, lump):
 def test_pathlength_mode_recovers_a_perturbed_pose(phantoms, fine_cameras, lump,
                                                    one_bone_images):
     # the mode assumes log-converted frames (linear in the line integral, bone dark)
-    log_images = {
-        c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
-                   ).astype(np.uint16)
-        for c, im in one_bone_images.items()
-    }
+    log_images = phantoms.log_converted(one_bone_images)
     rng = np.random.default_rng(5)
     opts = RegistrationOptions(similarity="pathlength")
     registrar = FrameRegistrar(fine_cameras, {"lump": lump}, options=opts)
@@ -192,11 +188,7 @@ def test_pathlength_mode_recovers_a_perturbed_pose(phantoms, fine_cameras, lump,
 
 def test_pathlength_mode_with_the_analytic_optimizer_recovers_the_pose(
         phantoms, fine_cameras, lump, one_bone_images):
-    log_images = {
-        c: np.clip(60000 - 15000 * -np.log(np.maximum(im, 1) / 50000.0), 0, 65535
-                   ).astype(np.uint16)
-        for c, im in one_bone_images.items()
-    }
+    log_images = phantoms.log_converted(one_bone_images)
     rng = np.random.default_rng(5)
     init = {"lump": phantoms.perturb(np.eye(4), lump.centroid, rng, mm=2.0, deg=2.0)}
     results = {}
