@@ -1,6 +1,7 @@
 """``fluorotrack init`` and ``register`` without an initial pose, on a ray-cast phantom trial."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -101,3 +102,45 @@ def test_init_with_two_picks_is_a_one_line_error(unposed_trial, lump, tmp_path, 
     assert rc == 2 and len(errors) == 1
     assert "picks.csv: bone lump frame 0: 2 landmarks seen in two views, a pose needs 3" in (
         errors[0])
+
+
+def _with_tries(root, tmp_path, line):
+    trial = tmp_path / "trial"
+    shutil.copytree(root, trial)
+    toml = trial / "trial.toml"
+    text = toml.read_text(encoding="utf-8")
+    assert "[init]\n" in text
+    toml.write_text(text.replace("[init]\n", f"[init]\n{line}\n", 1), encoding="utf-8")
+    return trial
+
+
+@pytest.mark.parametrize(("line", "message"), [
+    ("tries = {drr_scan = 300}", "tries: {'drr_scan': 300} is not a list of tables"),
+    ("tries = [{}]", "tries[0]: an empty table repeats the [init] settings"),
+    ("tries = [{drr_scn = 300}]", "tries[0]: key(s) drr_scn cannot be tried"),
+    ("tries = [{arrangement = 'meshes'}]", "tries[0]: key(s) arrangement cannot be tried"),
+    ("tries = [{mask_mm = 4.0}, {drr_scan = -1}]", "tries[1]: drr_scan: must be 0 or more"),
+])
+def test_init_with_bad_tries_is_a_one_line_error(unposed_trial, tmp_path, capsys, line,
+                                                 message):
+    trial = _with_tries(unposed_trial[0], tmp_path, line)
+    rc = main(["init", str(trial), "-o", str(tmp_path / "o")])
+    errors = [x for x in capsys.readouterr().err.splitlines() if x.strip()]
+    assert rc == 2 and len(errors) == 1, errors
+    assert str(trial / "trial.toml") in errors[0] and message in errors[0]
+
+
+def test_init_records_every_try_in_frames_jsonl(unposed_trial, lump, tmp_path, capsys):
+    root, truth, _ = unposed_trial
+    trial = _with_tries(root, tmp_path, "tries = [{orientation_deg = 10.0, candidates = 2}]")
+    out = tmp_path / "init"
+    assert main(["init", str(trial), "-o", str(out), "--no-overlays"]) == 0
+    line = json.loads((out / "frames.jsonl").read_text().splitlines()[0])
+    tries = line["search"]["tries"]
+    assert [t["settings"] for t in tries] == [{}, {"orientation_deg": 10.0, "candidates": 2}]
+    assert [t["search"]["candidates_kept"] for t in tries] == [4, 2]
+    best = max(range(2), key=lambda i: tries[i]["scores"]["lump"])
+    assert line["search"]["chosen"] == {"lump": best} and tries[best]["chosen"] == ["lump"]
+    assert line["scores"]["lump"] == tries[best]["scores"]["lump"]
+    rows = read_poses_csv(out / "poses.csv")
+    assert _error_mm(rows[0].tf_world_bone, truth, lump.centroid) < 0.3

@@ -134,3 +134,68 @@ def test_init_options_reject_unknown_keys_and_bad_values():
         InitOptions.from_mapping({"drr_scan": -1})
     with pytest.raises(InputError, match="limb_axis: 'yes' is not true or false"):
         InitOptions.from_mapping({"limb_axis": "yes"})
+    with pytest.raises(InputError, match=r"tries: 3 is not a list of tables"):
+        InitOptions.from_mapping({"tries": 3})
+    with pytest.raises(InputError, match=r"tries: \[\{'drr_scan': 1\}, 'x'\] is not a list"):
+        InitOptions.from_mapping({"tries": [{"drr_scan": 1}, "x"]})
+    with pytest.raises(InputError, match=r"tries\[0\]: an empty table repeats"):
+        InitOptions.from_mapping({"tries": [{}]})
+    with pytest.raises(InputError, match=r"\[init\]: tries\[1\]: key\(s\) arrangement, tries "
+                                         r"cannot be tried; known: candidates"):
+        InitOptions.from_mapping({"tries": [{"drr_scan": 9},
+                                            {"arrangement": "meshes", "tries": []}]})
+    with pytest.raises(InputError, match=r"tries\[0\]: key\(s\) drr_scn cannot be tried"):
+        InitOptions.from_mapping({"tries": [{"drr_scn": 300}]})
+    with pytest.raises(InputError, match=r"\[init\]: tries\[0\]: drr_scan: must be 0 or more"):
+        InitOptions.from_mapping({"tries": [{"drr_scan": -1}]})
+
+
+def test_tries_are_the_table_then_each_override():
+    opts = InitOptions.from_mapping({"mask_mm": -1.0, "tries": [{"drr_scan": 300},
+                                                                 {"mask_mm": 4.0}]})
+    tried = opts.settings_tried()
+    assert [t for t, _ in tried] == [{}, {"drr_scan": 300}, {"mask_mm": 4.0}]
+    assert [(o.mask_mm, o.drr_scan, o.tries) for _, o in tried] == [
+        (-1.0, 0, []), (-1.0, 300, []), (4.0, 0, [])]
+    assert opts.to_dict()["tries"] == [{"drr_scan": 300}, {"mask_mm": 4.0}]
+
+
+def test_each_bone_takes_the_try_its_registration_scores_highest(twin_scene, cameras,
+                                                                 phantoms, monkeypatch):
+    # the searches are stood in for: try 0 puts "upper" right and "lower" 25 mm off,
+    # try 1 the other way round; the registration (real) and the choice decide
+    import fluorotrack.initialization.find as find
+
+    bones, truth, images = twin_scene
+    registrar = FrameRegistrar(cameras, bones,
+                               options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
+    group = group_from_bones(bones, [np.eye(4), np.eye(4)])
+    off = params_to_transform(np.array([25.0, 0.0, 0.0, 0.0, 0.0, 0.0]), np.zeros(3))
+    rng = np.random.default_rng(4)
+    near = {n: phantoms.perturb(truth[n], bones[n].centroid, rng, mm=1.0, deg=1.0)
+            for n in bones}
+    starts = [{"upper": near["upper"], "lower": compose(off, truth["lower"])},
+              {"upper": compose(off, truth["upper"]), "lower": near["lower"]}]
+    calls = []
+
+    def fake_search(registrar, images, group, opts, *, prior=None, frame=0):
+        calls.append(opts.local_seeds)
+        start = starts[len(calls) - 1]
+        return dict(start), {n: 0.5 for n in start}, {"stand-in": len(calls) - 1}, {"scan": 0.0}
+
+    monkeypatch.setattr(find, "search_parts", fake_search)
+    options = InitOptions(arrangement="separate", tries=[{"local_seeds": 2}])
+    res = find_poses(registrar, images, group, options)
+    assert calls == [4, 2]  # the table's own setting, then the try's
+    record = res.search
+    assert record["chosen"] == {"upper": 0, "lower": 1} and record["combined"] is True
+    assert [t["settings"] for t in record["tries"]] == [{}, {"local_seeds": 2}]
+    assert [t["chosen"] for t in record["tries"]] == [["upper"], ["lower"]]
+    assert [t["search"] for t in record["tries"]] == [{"stand-in": 0}, {"stand-in": 1}]
+    for k, name in ((0, "upper"), (1, "lower")):
+        other = record["tries"][1 - k]["scores"][name]
+        assert record["tries"][k]["scores"][name] > other, (name, record["tries"])
+    for name, bone in bones.items():
+        t, r = _errors(res.poses[name], truth[name], bone.centroid)
+        assert t < 0.3 and r < 0.5, (name, t, r)
+    assert res.method == "search" and res.seconds["refine"] > 0

@@ -304,6 +304,108 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     return best, bones, confidence, record, seconds
 
 
+def search_parts(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
+                 options: InitOptions, *, prior: np.ndarray | None = None, frame: int = 0
+                 ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, Any],
+                            dict[str, float]]:
+    """Search the group (or, with ``"separate"``, each bone) once: starts for the registration.
+
+    Returns
+    -------
+    starts : dict of str to (4, 4) ndarray
+    confidence : dict of str to float
+    record : dict
+        The search's record (keyed by the bones' names per part with ``"separate"``).
+    seconds : dict of str to float
+    """
+    starts: dict[str, np.ndarray] = {}
+    confidence: dict[str, float] = {}
+    record: dict[str, Any] = {}
+    seconds: dict[str, float] = {}
+    parts = search_parts_of(group, options)
+    for part in parts:
+        _, bones, conf, rec, sec = search_group(
+            registrar, images, part, options,
+            None if prior is None or len(parts) > 1 else prior, frame=frame)
+        starts.update(zip(part.names, bones, strict=True))
+        confidence.update(conf)
+        record = rec if len(parts) == 1 else {**record, ",".join(part.names): rec}
+        for key, value in sec.items():
+            seconds[key] = seconds.get(key, 0.0) + value
+    return starts, confidence, record, seconds
+
+
+def search_parts_of(group: BoneGroup, options: InitOptions) -> list[BoneGroup]:
+    """Return the parts searched: the group itself, or one per bone (``"separate"``)."""
+    return separate(group) if options.arrangement == "separate" else [group]
+
+
+def _part_score(result: Any, names: Sequence[str]) -> float:
+    """Sum of a registration's ``S_i`` over some bones (-inf where one is not a number)."""
+    total = float(sum(result.scores[n] for n in names))
+    return total if np.isfinite(total) else -np.inf
+
+
+def search_tries(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
+                 options: InitOptions, *, prior: np.ndarray | None = None, frame: int = 0
+                 ) -> tuple[Any, dict[str, float], dict[str, Any], dict[str, float]]:
+    """Search once per setting of ``options.settings_tried()``; keep the best by registration.
+
+    Each try's search (:func:`search_parts`) is refined by the registration; each searched
+    part (the group, or each bone with ``"separate"``) takes the try whose registration
+    gives its bones the highest summed ``S_i`` (the first of equal ones). Where the parts
+    chose different tries, all bones are registered once more from the chosen poses.
+
+    Returns
+    -------
+    result : FrameResult
+        The registration of the chosen poses.
+    confidence : dict of str to float
+        Each bone's confidence in its chosen try.
+    record : dict
+        ``tries``: per try its ``settings`` (the overrides), ``scores`` (``S_i``),
+        ``camera_scores``, ``confidence``, ``poses``, ``status``, the bones ``chosen`` from it, its
+        ``seconds`` and its search's record; ``chosen``: the try of each bone;
+        ``combined``: registered once more.
+    seconds : dict of str to float
+        The stages summed over the tries (``refine``: every registration).
+    """
+    prepared = registrar.prepare(images, frame=frame)
+    runs = []
+    seconds: dict[str, float] = {}
+    for overrides, opts in options.settings_tried():
+        starts, conf, rec, sec = search_parts(registrar, images, group, opts, prior=prior,
+                                              frame=frame)
+        t = time.perf_counter()
+        result = registrar.register(prepared, starts, frame=frame)
+        sec["refine"] = time.perf_counter() - t
+        runs.append((overrides, conf, rec, sec, result))
+        for key, value in sec.items():
+            seconds[key] = seconds.get(key, 0.0) + value
+    chosen: dict[str, int] = {}
+    for part in search_parts_of(group, options):
+        best = int(np.argmax([_part_score(run[4], part.names) for run in runs]))
+        chosen.update(dict.fromkeys(part.names, best))
+    combined = len(set(chosen.values())) > 1
+    if combined:
+        t = time.perf_counter()
+        result = registrar.register(prepared, {n: runs[k][4].poses[n] for n, k in chosen.items()},
+                                    frame=frame)
+        seconds["refine"] += time.perf_counter() - t
+    else:
+        result = runs[chosen[group.names[0]]][4]
+    record = {
+        "tries": [{"try": i, "settings": ov, "scores": res.scores,
+                   "camera_scores": res.camera_scores, "confidence": conf,
+                   "poses": {n: p.tolist() for n, p in res.poses.items()},
+                   "status": {n: res.status_of(n) for n in res.scores},
+                   "chosen": [n for n, k in chosen.items() if k == i], "seconds": sec,
+                   "search": rec} for i, (ov, conf, rec, sec, res) in enumerate(runs)],
+        "chosen": chosen, "combined": combined,
+    }
+    return result, {n: runs[k][1][n] for n, k in chosen.items()}, record, seconds
+
+
 def find_poses(
     registrar: Any,
     images: Mapping[str, np.ndarray],
@@ -352,17 +454,15 @@ def find_poses(
         confidence = {n: (1.0 if n in known else float("nan")) for n in group.names}
     else:
         method = "search"
-        starts, confidence = {}, {}
-        parts = separate(group) if options.arrangement == "separate" else [group]
-        for part in parts:
-            _, bones, conf, rec, sec = search_group(
-                registrar, images, part, options,
-                None if prior is None or len(parts) > 1 else prior, frame=frame)
-            starts.update(zip(part.names, bones, strict=True))
-            confidence.update(conf)
-            record = rec if len(parts) == 1 else {**record, ",".join(part.names): rec}
-            for key, value in sec.items():
-                seconds[key] = seconds.get(key, 0.0) + value
+        if options.tries:
+            result, confidence, record, seconds = search_tries(
+                registrar, images, group, options, prior=prior, frame=frame)
+            seconds["total"] = time.perf_counter() - start
+            return InitResult(frame=int(frame), poses=result.poses, scores=result.scores,
+                              confidence=confidence, method=method, seconds=seconds,
+                              registration=result, search=record)
+        starts, confidence, record, seconds = search_parts(
+            registrar, images, group, options, prior=prior, frame=frame)
     t = time.perf_counter()
     prepared = registrar.prepare(images, frame=frame)
     result = registrar.register(prepared, starts, frame=frame)

@@ -111,6 +111,13 @@ class InitOptions:
         ``"initial"``: the trial's ``initial_pose`` of every bone gives the arrangement;
         ``"separate"``: no common frame (e.g. one partial CT volume per bone): each bone
         is searched alone.
+    tries : list of dict
+        Further setting sets, each a table of the keys above (not ``arrangement``, not
+        ``tries``) that override this table's own for one more search of the frame. The
+        table's own settings are the first try; every try's poses are refined by the
+        registration, and each searched part (the group, or each bone of a
+        ``"separate"`` arrangement) takes the try whose registration scores its bones
+        highest (:func:`~.find.find_poses`). Empty (the default): one search.
     """
 
     orientation_deg: float = 180.0
@@ -132,6 +139,7 @@ class InitOptions:
     drr_scan: int = 0
     limb_axis: bool = False
     arrangement: str = "meshes"
+    tries: list[dict[str, Any]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if not 0 <= self.orientation_deg <= 180:
@@ -156,6 +164,35 @@ class InitOptions:
             raise ValueError("local_step_deg: must be positive")
         if not isinstance(self.limb_axis, bool):
             raise ValueError(f"limb_axis: {self.limb_axis!r} is not true or false")
+        self._check_tries()
+
+    def _check_tries(self) -> None:
+        """Validate ``tries``: a list of non-empty tables of the other settings."""
+        if not isinstance(self.tries, (list, tuple)) or not all(
+                isinstance(t, Mapping) for t in self.tries):
+            raise ValueError(f"tries: {self.tries!r} is not a list of tables of [init] "
+                             "settings")
+        self.tries = [dict(t) for t in self.tries]
+        allowed = {f.name for f in fields(self)} - {"tries", "arrangement"}
+        for i, table in enumerate(self.tries):
+            if not table:
+                raise ValueError(f"tries[{i}]: an empty table repeats the [init] settings")
+            bad = sorted(set(table) - allowed)
+            if bad:
+                raise ValueError(f"tries[{i}]: key(s) {', '.join(bad)} cannot be tried; "
+                                 f"known: {', '.join(sorted(allowed))}")
+            try:
+                self._with(table)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"tries[{i}]: {exc}") from None
+
+    def _with(self, table: Mapping[str, Any]) -> InitOptions:
+        own = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "tries"}
+        return type(self)(**{**own, **dict(table)})
+
+    def settings_tried(self) -> list[tuple[dict[str, Any], InitOptions]]:
+        """Return each try's overrides and options: this table's own first, then ``tries``."""
+        return [({}, self._with({}))] + [(dict(t), self._with(t)) for t in self.tries]
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any] | None, *, source: str = "[init]"
@@ -174,7 +211,8 @@ class InitOptions:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values, for the record."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return {f.name: (list(map(dict, self.tries)) if f.name == "tries"
+                         else getattr(self, f.name)) for f in fields(self)}
 
 
 @dataclass(eq=False)
