@@ -120,6 +120,7 @@ def _with_tries(root, tmp_path, line):
     ("tries = [{drr_scn = 300}]", "tries[0]: key(s) drr_scn cannot be tried"),
     ("tries = [{arrangement = 'meshes'}]", "tries[0]: key(s) arrangement cannot be tried"),
     ("tries = [{mask_mm = 4.0}, {drr_scan = -1}]", "tries[1]: drr_scan: must be 0 or more"),
+    ("tries = [{limb_tube = 'wide'}]", "tries[0]: limb_tube: 'wide' is not a positive number"),
 ])
 def test_init_with_bad_tries_is_a_one_line_error(unposed_trial, tmp_path, capsys, line,
                                                  message):

@@ -134,6 +134,8 @@ def test_init_options_reject_unknown_keys_and_bad_values():
         InitOptions.from_mapping({"drr_scan": -1})
     with pytest.raises(InputError, match="limb_axis: 'yes' is not true or false"):
         InitOptions.from_mapping({"limb_axis": "yes"})
+    with pytest.raises(InputError, match=r"limb_tube: 0 is not a positive number"):
+        InitOptions.from_mapping({"limb_tube": 0})
     with pytest.raises(InputError, match=r"tries: 3 is not a list of tables"):
         InitOptions.from_mapping({"tries": 3})
     with pytest.raises(InputError, match=r"tries: \[\{'drr_scan': 1\}, 'x'\] is not a list"):

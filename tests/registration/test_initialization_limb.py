@@ -76,6 +76,10 @@ def test_the_views_lines_meet_in_the_limbs_3d_axis(phantoms, cameras):
     assert abs(axis.radius_mm - 22.0 / (np.linalg.norm(b - a) / 10.0)) < 3.0
     assert axis.inside(np.array([axis.point, axis.point - 50.0 * DIRECTION])).all()
     assert not axis.inside((axis.point + 30.0 * across)[None]).any()
+    # [init] limb_tube widens or narrows the tube: a point at 1.1 half-widths
+    edge = (axis.point + 1.1 * axis.radius_mm * across)[None]
+    assert axis.inside(edge).all() and axis.inside(edge, 1.25).all()
+    assert not axis.inside(edge, 1.0).any() and axis.inside(edge, 1.2).all()
 
 
 def test_no_limb_is_a_one_line_error(phantoms, cameras):

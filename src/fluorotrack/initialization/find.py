@@ -242,7 +242,8 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     coarse = coarse_views(registrar, images, cameras, centre, options.coarse_mm,
                           mask_mm=options.mask_mm, group_radius_mm=group.radius)
     scan = scan_orientations(coarse, group, reference, options, rotations,
-                             limb.inside if limb is not None else None)
+                             None if limb is None
+                             else lambda p: limb.inside(p, options.limb_tube))
     found = scan.candidates
     if not found:
         raise InputError("init: the group projects outside the images at every orientation")

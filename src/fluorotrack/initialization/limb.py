@@ -57,8 +57,8 @@ class LimbAxis:
         Per camera, the 2-D line in full-size pixels (point on the rim's crossing).
     radius_mm : float
         The limb's half-width near the rim (the smaller of the views', at ``point``): a
-        bone of the limb has its centre within :data:`TUBE` times this of the axis
-        (:meth:`inside`).
+        bone of the limb has its centre within ``[init] limb_tube`` (default
+        :data:`TUBE`) times this of the axis (:meth:`inside`).
     """
 
     point: np.ndarray
@@ -66,12 +66,12 @@ class LimbAxis:
     lines: dict[str, tuple[np.ndarray, np.ndarray]]
     radius_mm: float = float("inf")
 
-    def inside(self, points: np.ndarray) -> np.ndarray:
-        """Return which points (N, 3) lie within ``TUBE * radius_mm`` of the axis."""
+    def inside(self, points: np.ndarray, tube: float = TUBE) -> np.ndarray:
+        """Return which points (N, 3) lie within ``tube * radius_mm`` of the axis."""
         d = np.asarray(points, dtype=np.float64) - self.point
         along = d @ self.direction
         off = np.linalg.norm(d - along[:, None] * self.direction, axis=1)
-        return off <= TUBE * self.radius_mm
+        return off <= tube * self.radius_mm
 
     def to_json(self) -> dict[str, Any]:
         """Plain values, for frames.jsonl."""

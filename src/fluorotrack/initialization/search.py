@@ -106,18 +106,19 @@ class InitOptions:
         (``rotation_samples``) whose long axis is within ``orientation_deg`` of the limb's
         axis found in the views, either way along it, any roll about it; the shift search
         starts on that axis. False: the cone about the reference orientation.
+    limb_tube : float
+        With ``limb_axis``: the shift search keeps the group's centres within this many
+        times the limb's half-width of its axis (:meth:`~.limb.LimbAxis.inside`).
     arrangement : str
         ``"meshes"``: the meshes are in one CT's coordinates (rest poses identity);
         ``"initial"``: the trial's ``initial_pose`` of every bone gives the arrangement;
         ``"separate"``: no common frame (e.g. one partial CT volume per bone): each bone
         is searched alone.
     tries : list of dict
-        Further setting sets, each a table of the keys above (not ``arrangement``, not
-        ``tries``) that override this table's own for one more search of the frame. The
-        table's own settings are the first try; every try's poses are refined by the
-        registration, and each searched part (the group, or each bone of a
-        ``"separate"`` arrangement) takes the try whose registration scores its bones
-        highest (:func:`~.find.find_poses`). Empty (the default): one search.
+        Further setting sets (tables of the keys above but ``arrangement``) overriding this
+        table's, each one more search of the frame after the table's own; each searched part
+        (the group, or each bone when ``"separate"``) takes the try whose registration scores
+        its bones highest (:func:`~.find.search_tries`). Empty (the default): one search.
     """
 
     orientation_deg: float = 180.0
@@ -138,6 +139,7 @@ class InitOptions:
     local_step_deg: float = 4.0
     drr_scan: int = 0
     limb_axis: bool = False
+    limb_tube: float = 1.25
     arrangement: str = "meshes"
     tries: list[dict[str, Any]] = field(default_factory=list)
 
@@ -162,6 +164,9 @@ class InitOptions:
                 raise ValueError(f"{name}: must be positive")
         if not float(self.local_step_deg) > 0:
             raise ValueError("local_step_deg: must be positive")
+        if (not isinstance(self.limb_tube, (int, float)) or isinstance(self.limb_tube, bool)
+                or not self.limb_tube > 0):
+            raise ValueError(f"limb_tube: {self.limb_tube!r} is not a positive number")
         if not isinstance(self.limb_axis, bool):
             raise ValueError(f"limb_axis: {self.limb_axis!r} is not true or false")
         self._check_tries()
@@ -170,8 +175,7 @@ class InitOptions:
         """Validate ``tries``: a list of non-empty tables of the other settings."""
         if not isinstance(self.tries, (list, tuple)) or not all(
                 isinstance(t, Mapping) for t in self.tries):
-            raise ValueError(f"tries: {self.tries!r} is not a list of tables of [init] "
-                             "settings")
+            raise ValueError(f"tries: {self.tries!r} is not a list of tables of [init] settings")
         self.tries = [dict(t) for t in self.tries]
         allowed = {f.name for f in fields(self)} - {"tries", "arrangement"}
         for i, table in enumerate(self.tries):
