@@ -150,3 +150,73 @@ def test_a_collapsed_bone_whose_images_did_not_change_is_not_held(monkeypatch):
     assert list(held) == ["B"] and calls == [("B",)] and frame.result == "held result"
     assert "image correlation 0.10 below 0.5" in held["B"]
     assert out["B"][0].reason.startswith(HELD_REASON)
+
+
+class _DivergingWithHeld:
+    """A registrar whose first registration with a held (fixed) bone in ``frames`` puts the
+    free bones 5 mm / 6 deg off (the fixed ones are returned as given)."""
+
+    def __init__(self, inner, frames):
+        self._inner, self._frames, self.calls = inner, set(frames), []
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def register(self, prepared, initial, *, frame=0, fixed=()):
+        from dataclasses import replace
+
+        from fluorotrack.geometry.transforms import params_to_transform
+
+        result = self._inner.register(prepared, initial, frame=frame, fixed=fixed)
+        self.calls.append((frame, tuple(fixed)))
+        if fixed and frame in self._frames and sum(
+                1 for c in self.calls if c[0] == frame and c[1]) == 1:
+            off = params_to_transform(np.array([5.0, 0.0, 0.0, 0.0, 0.0, 0.1]), np.zeros(3))
+            names = list(result.poses)
+            poses = {n: result.poses[n] if n in fixed else off @ result.poses[n] for n in names}
+            sim = self._inner.similarity(prepared, [initial[n] for n in names])
+            result = replace(result, poses=poses, scores={
+                n: float(sim.score(i, poses[n])) for i, n in enumerate(names)})
+        return result
+
+
+def test_recovery_runs_in_a_held_frame_with_the_held_bone_fixed(stacked, tmp_path):
+    """B is held in frame 2 and the registration with it fixed leaves A 5 mm off: recovery
+    re-finds A there with B still fixed (it was skipped in frames with a held bone)."""
+    folder, truth = stacked
+    trial = load_trial(folder)
+    options = TrackingOptions.from_mapping({"predictor": "velocity", "hold": True,
+                                            "recovery": "flagged"})
+
+    def tracker():
+        inner = Tracker(trial, options=options).registrar
+        return Tracker(trial, options=options, registrar=_DivergingWithHeld(inner, (2,)))
+
+    run = tracker()
+    summary = run.run(tmp_path / "run", frame_order(0, 5))
+    recs = {r["frame"]: r for r in _records(tmp_path / "run")}
+    assert list(recs[2]["hold"]["held"]) == ["B"]
+    assert recs[2]["status"]["B"] == FAILED and recs[2]["reason"]["B"].startswith(HELD_REASON)
+    rec = recs[2]["recovery"]["A"]  # A, 5 mm off beside the held B, was re-found
+    assert rec["kept"] != "registered" and rec["status"] == OK
+    assert "B" not in recs[2]["recovery"]  # a held bone is not re-found
+    assert recs[2]["predictor"]["A"] == "recovered"
+    frame_2 = [c for c in run.registrar.calls if c[0] == 2]
+    assert all(c[1] == ("B",) for c in frame_2[1:])  # every registration after holding fixed B
+    assert 2 in summary.recovered_frames["A"] and summary.failed_frames["A"] == []
+    poses = {(r.frame, r.bone): r.tf_world_bone
+             for r in read_poses_csv(tmp_path / "run" / "poses.csv")}
+    assert (2, "B") not in poses
+    dist, _ = pose_jump(truth["A"][2], poses[(2, "A")], np.zeros(3))
+    assert dist < 0.5, dist
+    # interrupted in the held and recovered frame, then resumed: the same bytes
+    cut = tmp_path / "cut"
+
+    def stop_at(rec):
+        if rec["frame"] == 2 and not rec.get("resumed"):
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        tracker().run(cut, frame_order(0, 5), on_frame=stop_at)
+    tracker().run(cut, frame_order(0, 5), resume=True)
+    assert (cut / "poses.csv").read_bytes() == (tmp_path / "run" / "poses.csv").read_bytes()

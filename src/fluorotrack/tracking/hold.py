@@ -27,11 +27,11 @@ trial T11 turned 33 deg into the held T12's place). The status rules are applied
 another bone qualifies it is held too, as long as one bone stays free. A held bone stays
 ``failed`` (no row in ``poses.csv``; the next frames predict it from its last good
 frames, scaled by the gap, and re-find it when it shows again: recovery's hypotheses for a
-returning bone); its reason says it was held. Recovery is not run in a frame with a held
-bone (it would register the held bone again). A **returning** bone (failed or held in the
-frame before) is not held before recovery: its prediction, from older frames, may be what
-is off, so recovery's hypotheses are tried first and it is held after them if it still
-qualifies.
+returning bone); its reason says it was held. Recovery runs in a frame with a held bone
+with the held bones fixed (:func:`~.recovery.recover_frame`, ``held``). A **returning**
+bone (failed or held in the frame before) is not held before recovery: its prediction,
+from older frames, may be what is off, so recovery's hypotheses are tried first and it is
+held after them if it still qualifies.
 
 Everything is deterministic, so a resumed run holds exactly as an uninterrupted one.
 """
@@ -45,9 +45,8 @@ import cv2
 import numpy as np
 
 from fluorotrack.geometry.transforms import apply_transform
-from fluorotrack.registration.result import FrameResult
 from fluorotrack.tracking.landmarks import silhouette_mask
-from fluorotrack.tracking.recovery import TrackedFrame, Verdicts
+from fluorotrack.tracking.recovery import TrackedFrame, Verdicts, register_holding
 from fluorotrack.tracking.status import FAILED, BoneStatus
 
 #: Search range of :func:`image_correlation` beyond the predicted box, as a fraction of its
@@ -140,21 +139,6 @@ def scores_at(registrar: Any, prepared: Any, poses: Mapping[str, np.ndarray]) ->
     return {n: float(sim.score(i, np.asarray(poses[n], np.float64))) for i, n in enumerate(names)}
 
 
-def register_holding(registrar: Any, prepared: Any, starts: Mapping[str, np.ndarray],
-                     held: tuple[str, ...], *, frame: int) -> FrameResult:
-    """Register the bones not in ``held`` from ``starts``; the held ones fixed at their starts.
-
-    One registration of every bone with ``held`` as its fixed bones
-    (:meth:`~fluorotrack.registration.solve.FrameRegistrar.register`, ``fixed``): the held
-    bones stay obstacles of the penetration penalty (and, with the ``drr`` similarity, are
-    rendered in the others' context), so a free neighbour cannot turn into a held bone's
-    place. Their ``bone_status`` is ``lost``.
-    """
-    result = registrar.register(prepared, starts, frame=frame, fixed=held)
-    result.bone_status = {n: "lost" if n in held else s for n, s in result.bone_status.items()}
-    return result
-
-
 def hold_collapsed(
     registrar: Any,
     frame: TrackedFrame,
@@ -232,8 +216,14 @@ def hold_collapsed(
                        f"{looks[worst]:.2f} below {max_correlation:g}")
         frame.result = register_holding(registrar, frame.prepared, frame.predicted,
                                         tuple(n for n in names if n in held), frame=frame.k)
-        verdicts = classify_frame(frame)
-        for name, reason in held.items():
-            _, tf, score = verdicts[name]
-            verdicts[name] = (BoneStatus(FAILED, f"{HELD_REASON}: {reason}"), tf, score)
+        verdicts = mark_held(classify_frame(frame), held)
     return verdicts
+
+
+def mark_held(verdicts: Verdicts, held: Mapping[str, str]) -> Verdicts:
+    """Return the verdicts with every held bone ``failed``, reason :data:`HELD_REASON`."""
+    out = dict(verdicts)
+    for name, reason in held.items():
+        _, tf, score = out[name]
+        out[name] = (BoneStatus(FAILED, f"{HELD_REASON}: {reason}"), tf, score)
+    return out

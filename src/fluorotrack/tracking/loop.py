@@ -58,7 +58,7 @@ from fluorotrack.registration.solve import (
     registrar_from_trial,
 )
 from fluorotrack.tracking.arrangement import centroids_of, check_arrangement, update_pairs
-from fluorotrack.tracking.hold import hold_collapsed, image_correlation
+from fluorotrack.tracking.hold import hold_collapsed, image_correlation, mark_held
 from fluorotrack.tracking.landmarks import select_landmarks_for_bones
 from fluorotrack.tracking.motion_search import shifted_guess
 from fluorotrack.tracking.options import (
@@ -422,12 +422,12 @@ class Tracker:
         edges = self._has_edges(frame)
         if self.options.hold and edges:  # returning bones: recovery first, then held
             verdicts = self._hold(frame, state, verdicts, held, returning)
-        if self.options.recovery != "off" and edges and not held:
+        if self.options.recovery != "off" and edges:  # held bones stay fixed
             verdicts = recover_frame(
                 self.registrar, frame, {n: st.good for n, st in state.items()}, verdicts,
-                recovery, classify_frame=lambda f: self.classify_frame(f, state),
+                recovery, classify_frame=lambda f: mark_held(self.classify_frame(f, state), held),
                 statuses=(FAILED,) if self.options.recovery == "failed" else (FAILED, LOW_SCORE),
-                returning=returning)
+                returning=returning, held=tuple(held))
         if self.options.hold and edges and returning:
             verdicts = self._hold(frame, state, verdicts, held, ())
         rows = [PoseRow(k, name, tf, {"score": score, "status": verdict.status,

@@ -20,6 +20,11 @@ the frame's predictions, minus each result's own penetration beyond the registra
 tolerance), and the best is kept; ties go to the result already there. The frame's record
 says what was tried, each objective and what was kept (``recovery`` per bone).
 
+In a frame where bones are **held** (:mod:`.hold`: an occluder hides them) recovery runs
+with the held bones as fixed bones of every registration (:func:`register_holding`): they
+are not re-found and not moved, but stay obstacles of the penetration penalty, so the
+flagged bones beside them are re-found without a held bone being registered again.
+
 Everything is deterministic, so a resumed run recovers exactly as an uninterrupted one.
 """
 
@@ -181,6 +186,23 @@ def frame_objective(registrar: Any, prepared: Any, roi_poses: Mapping[str, np.nd
     return total - 2.0 * mu * excess
 
 
+def register_holding(registrar: Any, prepared: Any, starts: Mapping[str, np.ndarray],
+                     held: tuple[str, ...], *, frame: int) -> FrameResult:
+    """Register the bones not in ``held`` from ``starts``; the held ones fixed at their starts.
+
+    One registration of every bone with ``held`` as its fixed bones
+    (:meth:`~fluorotrack.registration.solve.FrameRegistrar.register`, ``fixed``): the held
+    bones stay obstacles of the penetration penalty (and, with the ``drr`` similarity, are
+    rendered in the others' context), so a free neighbour cannot turn into a held bone's
+    place. Their ``bone_status`` is ``lost``. With no held bone, a plain registration.
+    """
+    if not held:
+        return registrar.register(prepared, starts, frame=frame)
+    result = registrar.register(prepared, starts, frame=frame, fixed=held)
+    result.bone_status = {n: "lost" if n in held else s for n, s in result.bone_status.items()}
+    return result
+
+
 def _or_minus_inf(value: float) -> float:
     return float(value) if np.isfinite(value) else float("-inf")
 
@@ -243,6 +265,7 @@ def recover_frame(
     classify_frame: Callable[[TrackedFrame], Verdicts],
     statuses: Sequence[str],
     returning: Sequence[str] = (),
+    held: Sequence[str] = (),
 ) -> Verdicts:
     """Register a frame's flagged bones again from the hypotheses; keep the best result.
 
@@ -267,6 +290,10 @@ def recover_frame(
     returning : sequence of str
         Bones whose last good frame is not the frame before (they were failed or held
         since): for them ``low-score`` starts a recovery too.
+    held : sequence of str
+        Bones held in this frame (:mod:`.hold`): not re-found, fixed at their poses in
+        every registration (:func:`register_holding`); ``classify_frame`` must keep their
+        verdicts (failed, held).
 
     Returns
     -------
@@ -276,7 +303,10 @@ def recover_frame(
     centres = {n: b.centroid for n, b in registrar.bones.items()}
     roi = dict(frame.predicted)  # one similarity term for every result compared
     objective: float | None = None
+    fixed = tuple(n for n in registrar.bones if n in held)
     for name in registrar.bones:
+        if name in fixed:
+            continue
         first = verdicts[name][0]
         starts_recovery = first.status in statuses or (
             name in returning and first.status == "low-score")
@@ -293,7 +323,7 @@ def recover_frame(
         best: tuple[str, FrameResult | None, np.ndarray | None] = ("registered", None, None)
         for label, tf in starts:
             init = {n: tf if n == name else frame.start_of(n) for n in registrar.bones}
-            res = registrar.register(frame.prepared, init, frame=frame.k)
+            res = register_holding(registrar, frame.prepared, init, fixed, frame=frame.k)
             tried[label] = _or_minus_inf(frame_objective(registrar, frame.prepared, roi, res))
             if tried[label] > objective:
                 objective, best = tried[label], (label, res, tf)
