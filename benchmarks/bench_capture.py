@@ -10,10 +10,12 @@ Figures (issue 14):
 
   - ``local``: the registration of ``fluorotrack register`` (its default settings)
     from those starts;
-  - ``search``: ``fluorotrack init``'s group search with the starts as its prior (the group
-    pose fitted to them is the reference; orientations within ``--cone`` deg of it;
-    translation from the views' shift maps over the whole image), then the same
-    registration.
+  - ``search``: ``fluorotrack init``'s group search about the starts (``find_poses(...,
+    start=...)``: the group pose fitted to them is the reference; orientations within
+    ``--cone`` deg of it; translation from the views' shift maps over the whole image), then
+    the same registration from each distinct start (the per-bone poses, the group pose,
+    the starts themselves), the highest objective kept (``final_choice`` in the JSON
+    says which won per frame).
 
   ``truth`` is the registration started at the truth: the ceiling the success criterion
   allows on these images.
@@ -110,8 +112,8 @@ def _progress(path: Path, frame: int, level: str, runs: dict, n: int, seconds: d
 
 def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: float,
                orientation_deg: float, seed: int, rotation_samples: int,
-               overrides: dict | None = None) -> dict:
-    from fluorotrack.initialization.find import find_poses, group_from_bones, group_pose_from
+               overrides: dict | None = None, only: str | None = None) -> dict:
+    from fluorotrack.initialization.find import find_poses, group_from_bones
     from fluorotrack.io.poses import poses_by_bone, read_poses_csv
     from fluorotrack.io.trial import load_trial
     from fluorotrack.pipeline.initialize import default_registrar, init_options
@@ -130,7 +132,7 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
     runs: dict = {"truth": {}, "local": {}, "search": {}}
     seconds: dict = {"local": [], "search": [], "no-initial": []}
     cpu: dict = {"local": [], "search": [], "no-initial": []}
-    blind = []
+    blind, chosen, blind_chosen = [], {}, []
     for k in frames:
         images = trial.read_frame(k)
         prepared = registrar.prepare(images, frame=k)
@@ -141,16 +143,18 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
         print(f"{path.name} frame {k} from the truth: " + " ".join(
             f"{e[0]:.2f}/{e[1]:.2f}" for e in runs["truth"]["0"][-len(names):]),
             file=sys.stderr, flush=True)
-        t0, c0 = time.perf_counter(), time.process_time()
-        found = find_poses(registrar, images, group, blind_opts, frame=k)
-        seconds["no-initial"].append(time.perf_counter() - t0)
-        cpu["no-initial"].append(time.process_time() - c0)
-        blind.extend(pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
-        print(f"{path.name} frame {k} no initial pose: "
-              + " ".join(f"{e[0]:.2f}/{e[1]:.2f}" for e in blind[-len(names):])
-              + f" ({seconds['no-initial'][-1]:.0f} s wall, {cpu['no-initial'][-1]:.0f} s CPU)",
-              file=sys.stderr, flush=True)
-        for level in levels:
+        if only != "levels":
+            t0, c0 = time.perf_counter(), time.process_time()
+            found = find_poses(registrar, images, group, blind_opts, frame=k)
+            seconds["no-initial"].append(time.perf_counter() - t0)
+            cpu["no-initial"].append(time.process_time() - c0)
+            blind.extend(pose_error(found.poses[n], true_k[n], centres[n]) for n in names)
+            blind_chosen.append(found.search.get("final", {}))
+            print(f"{path.name} frame {k} no initial pose: "
+                  + " ".join(f"{e[0]:.2f}/{e[1]:.2f}" for e in blind[-len(names):])
+                  + f" ({seconds['no-initial'][-1]:.0f} s wall, "
+                  f"{cpu['no-initial'][-1]:.0f} s CPU)", file=sys.stderr, flush=True)
+        for level in levels if only != "no-initial" else ():
             starts = {n: perturbed(true_k[n], centres[n], level, rng) for n in names}
             t0, c0 = time.perf_counter(), time.process_time()
             res = registrar.register(prepared, starts, frame=k)
@@ -159,8 +163,8 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
             runs["local"].setdefault(f"{level:g}", []).extend(
                 pose_error(res.poses[n], true_k[n], centres[n]) for n in names)
             t0, c0 = time.perf_counter(), time.process_time()
-            found = find_poses(registrar, images, group, prior_opts, frame=k,
-                               prior=group_pose_from(starts, group))
+            found = find_poses(registrar, images, group, prior_opts, frame=k, start=starts)
+            chosen.setdefault(f"{level:g}", []).append(found.search.get("final", {}))
             seconds["search"].append(time.perf_counter() - t0)
             cpu["search"].append(time.process_time() - c0)
             runs["search"].setdefault(f"{level:g}", []).extend(
@@ -169,11 +173,12 @@ def _run_trial(path: Path, frames: list[int], levels: tuple[float, ...], cone: f
     out = {"trial": str(path), "bones": names, "frames": frames,
            "image_px": [trial.cameras[c].width for c in trial.cameras],
            "cone_deg": cone, "orientation_deg": orientation_deg,
+           "final_choice": {"search": chosen, "no-initial": blind_chosen},
            "seconds_per_frame": {m: float(np.median(s)) for m, s in seconds.items() if s},
            "cpu_seconds_per_frame": {m: float(np.median(s)) for m, s in cpu.items() if s}}
     for method, per in runs.items():
         out[method] = {level: _scores(errs) for level, errs in per.items()}
-    out["no-initial"] = _scores(blind)
+    out["no-initial"] = _scores(blind) if blind else None
     return out
 
 
@@ -189,10 +194,11 @@ def _table(run: dict) -> str:
     truth = run["truth"]["0"]
     lines.append(f"{'from truth':>12} {truth['rate']:8.0%} {'':8} {truth['captured']:10.0%}")
     blind = run["no-initial"]
-    lines.append(f"no initial pose (orientations within {run['orientation_deg']:g} deg): "
-                 f"{blind['rate']:.0%} (captured {blind['captured']:.0%}) of {blind['n']} "
-                 "bone-frames, median "
-                 f"{blind['median_mm']:.2f} mm / {blind['median_deg']:.2f} deg")
+    if blind is not None:
+        lines.append(f"no initial pose (orientations within {run['orientation_deg']:g} deg): "
+                     f"{blind['rate']:.0%} (captured {blind['captured']:.0%}) of {blind['n']} "
+                     "bone-frames, median "
+                     f"{blind['median_mm']:.2f} mm / {blind['median_deg']:.2f} deg")
     sec, cpu = run["seconds_per_frame"], run.get("cpu_seconds_per_frame", {})
     lines.append("seconds per frame (median, wall / CPU of this process): " + ", ".join(
         f"{m} {s:.1f} / {cpu.get(m, float('nan')):.1f}" for m, s in sec.items()))
@@ -247,6 +253,9 @@ def main(argv: list[str] | None = None) -> dict:
                         "cone keeps about 2.5 %%)")
     parser.add_argument("--levels", type=float, nargs="+", default=None,
                         help="start errors, mm and deg (default: 2 5 10 15 20)")
+    parser.add_argument("--only", choices=("levels", "no-initial"), default=None,
+                        help="run only the seeded starts' levels (local and search) or only "
+                        "the search without a start (default: both)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the rates")
     parser.add_argument("--jobs", type=int, default=1, help="trials run in parallel processes")
@@ -271,7 +280,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     plan = [(path, args.frame or list(range(load_trial(path).n_frames if n is None else n)),
              levels,
-             args.cone, args.orientation_deg, args.seed, args.rotation_samples, overrides)
+             args.cone, args.orientation_deg, args.seed, args.rotation_samples, overrides,
+             args.only)
             for path in paths]
     if args.jobs > 1 and len(plan) > 1:
         with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -293,9 +303,10 @@ def main(argv: list[str] | None = None) -> dict:
             **{f"captured_local_{k}": v["captured"] for k, v in run["local"].items()},
             **{f"captured_search_{k}": v["captured"] for k, v in run["search"].items()},
             "from_truth": run["truth"]["0"]["rate"],
-            "no_initial": run["no-initial"]["rate"],
-            "no_initial_median_mm": run["no-initial"]["median_mm"],
-            "no_initial_median_deg": run["no-initial"]["median_deg"],
+            **({"no_initial": run["no-initial"]["rate"],
+                "no_initial_median_mm": run["no-initial"]["median_mm"],
+                "no_initial_median_deg": run["no-initial"]["median_deg"]}
+               if run["no-initial"] is not None else {}),
             **{f"seconds_{m}": s for m, s in run["seconds_per_frame"].items()},
             **{f"cpu_seconds_{m}": s for m, s in run["cpu_seconds_per_frame"].items()},
         }

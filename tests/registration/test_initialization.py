@@ -7,13 +7,15 @@ import pytest
 
 from fluorotrack.errors import InputError
 from fluorotrack.geometry.transforms import compose, params_to_transform
+from fluorotrack.initialization import find as find_module
 from fluorotrack.initialization.find import (
     field_of_view_centre,
     find_poses,
     group_from_bones,
+    group_pose_from,
     pose_from_picks,
 )
-from fluorotrack.initialization.search import InitOptions, super_fibonacci
+from fluorotrack.initialization.search import Candidate, InitOptions, super_fibonacci
 from fluorotrack.io.picks import BonePicks
 from fluorotrack.registration.solve import (
     RECOMMENDED_SETTINGS,
@@ -183,7 +185,8 @@ def test_each_bone_takes_the_try_its_registration_scores_highest(twin_scene, cam
     def fake_search(registrar, images, group, opts, *, prior=None, frame=0):
         calls.append(opts.local_seeds)
         start = starts[len(calls) - 1]
-        return dict(start), {n: 0.5 for n in start}, {"stand-in": len(calls) - 1}, {"scan": 0.0}
+        return (dict(start), dict(start), {n: 0.5 for n in start}, {"stand-in": len(calls) - 1},
+                {"scan": 0.0})
 
     monkeypatch.setattr(find, "search_parts", fake_search)
     options = InitOptions(arrangement="separate", tries=[{"local_seeds": 2}])
@@ -193,7 +196,7 @@ def test_each_bone_takes_the_try_its_registration_scores_highest(twin_scene, cam
     assert record["chosen"] == {"upper": 0, "lower": 1} and record["combined"] is True
     assert [t["settings"] for t in record["tries"]] == [{}, {"local_seeds": 2}]
     assert [t["chosen"] for t in record["tries"]] == [["upper"], ["lower"]]
-    assert [t["search"] for t in record["tries"]] == [{"stand-in": 0}, {"stand-in": 1}]
+    assert [t["search"]["stand-in"] for t in record["tries"]] == [0, 1]
     for k, name in ((0, "upper"), (1, "lower")):
         other = record["tries"][1 - k]["scores"][name]
         assert record["tries"][k]["scores"][name] > other, (name, record["tries"])
@@ -201,3 +204,69 @@ def test_each_bone_takes_the_try_its_registration_scores_highest(twin_scene, cam
         t, r = _errors(res.poses[name], truth[name], bone.centroid)
         assert t < 0.3 and r < 0.5, (name, t, r)
     assert res.method == "search" and res.seconds["refine"] > 0
+
+
+def _moved(tf, centre, mm, deg):
+    """``tf`` moved ``mm`` along x and turned ``deg`` about z at ``centre``."""
+    return compose(params_to_transform(np.array([mm, 0.0, 0.0, 0.0, 0.0, np.radians(deg)]),
+                                       centre), tf)
+
+
+def test_a_bone_moved_off_by_the_per_bone_step_is_not_kept(twin_scene, cameras, monkeypatch):
+    # the per-bone path-length step moved T11 of spine4-static-real 15.7 mm off a right group
+    # pose and the registration kept it there; here that step moves "upper" 30 mm / 30 deg (from
+    # there the registration alone ends 57 mm off, objective 2.88 against 3.87)
+    bones, truth, images = twin_scene
+    registrar = FrameRegistrar(cameras, bones,
+                               options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
+    group = group_from_bones(bones, [np.eye(4), np.eye(4)])
+    real = find_module.refine_bones
+
+    def drifting(views, grp, tf_world_group, step_mm, options):
+        out = real(views, grp, tf_world_group, step_mm, options)
+        i = grp.names.index("upper")
+        out[i] = _moved(out[i], bones["upper"].centroid, 30.0, 30.0)
+        return out
+
+    monkeypatch.setattr(find_module, "refine_bones", drifting)
+    options = InitOptions(orientation_deg=40.0, rotation_samples=3000, candidates=6)
+    res = find_poses(registrar, images, group, options)
+    for name, bone in bones.items():
+        t, r = _errors(res.poses[name], truth[name], bone.centroid)
+        assert t < 0.3 and r < 0.5, (name, t, r)
+    final = res.search["final"]
+    assert final["chosen"] == "group"
+    assert final["starts"]["group"] > final["starts"]["bones"]
+
+
+def test_the_callers_start_competes_with_a_wrong_search(twin_scene, cameras, phantoms,
+                                                        monkeypatch):
+    bones, truth, images = twin_scene
+    registrar = FrameRegistrar(cameras, bones,
+                               options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
+    group = group_from_bones(bones, [np.eye(4), np.eye(4)])
+    rng = np.random.default_rng(4)
+    start = {n: phantoms.perturb(truth[n], b.centroid, rng, mm=2.0, deg=2.0)
+             for n, b in bones.items()}
+    seen = {}
+
+    def wrong_search(reg, imgs, grp, options, reference=None, *, frame=None):
+        # a search that ends 40 mm / 30 deg away (the column placed one vertebra along)
+        seen["reference"] = reference
+        tf = _moved(reference, grp.centre, 40.0, 30.0)
+        return Candidate(tf, 1.0, 1.0), grp.poses(tf), {n: 0.0 for n in grp.names}, {}, {}
+
+    monkeypatch.setattr(find_module, "search_group", wrong_search)
+    res = find_poses(registrar, images, group, InitOptions(), start=start)
+    # the search ran about the start: its group pose is the reference
+    assert np.allclose(seen["reference"], group_pose_from(start, group))
+    assert res.method == "search"
+    assert res.search["final"]["chosen"] == "start"
+    prepared = registrar.prepare(images)
+    local = registrar.register(prepared, start)
+    assert res.registration.objective == pytest.approx(local.objective)
+    for name, bone in bones.items():
+        t, r = _errors(res.poses[name], truth[name], bone.centroid)
+        assert t < 0.3 and r < 0.5, (name, t, r)
+    with pytest.raises(ValueError, match="exclude each other"):
+        find_poses(registrar, images, group, InitOptions(), start=start, given=start)

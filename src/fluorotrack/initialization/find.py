@@ -2,7 +2,9 @@
 
 :func:`find_poses` runs the group search (:mod:`~.search`) or starts from picked landmarks
 (:func:`pose_from_picks`), then refines every bone with the registration
-(:meth:`fluorotrack.registration.solve.FrameRegistrar.register`). The result carries each
+(:meth:`fluorotrack.registration.solve.FrameRegistrar.register`): after a search, from each
+distinct start (the per-bone poses, the group pose alone, the caller's own start), the
+highest objective kept (:mod:`~.final_choice`). The result carries each
 bone's registration score and a confidence: the margin of the bone's fine-scale score over
 the best distinct alternative the search found (docs/initialization.md).
 """
@@ -27,6 +29,7 @@ from fluorotrack.initialization.drr_choice import (
     sub_registrar,
     uses_drr,
 )
+from fluorotrack.initialization.final_choice import distinct_starts, register_best
 from fluorotrack.initialization.limb import (
     LimbAxis,
     axis_orientations,
@@ -307,33 +310,54 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
 
 def search_parts(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
                  options: InitOptions, *, prior: np.ndarray | None = None, frame: int = 0
-                 ) -> tuple[dict[str, np.ndarray], dict[str, float], dict[str, Any],
-                            dict[str, float]]:
+                 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, float],
+                            dict[str, Any], dict[str, float]]:
     """Search the group (or, with ``"separate"``, each bone) once: starts for the registration.
 
     Returns
     -------
     starts : dict of str to (4, 4) ndarray
+        Each bone after its own refinement (step 4).
+    placed : dict of str to (4, 4) ndarray
+        Each bone at its place in its part's group pose (before step 4).
     confidence : dict of str to float
     record : dict
         The search's record (keyed by the bones' names per part with ``"separate"``).
     seconds : dict of str to float
     """
     starts: dict[str, np.ndarray] = {}
+    placed: dict[str, np.ndarray] = {}
     confidence: dict[str, float] = {}
     record: dict[str, Any] = {}
     seconds: dict[str, float] = {}
     parts = search_parts_of(group, options)
     for part in parts:
-        _, bones, conf, rec, sec = search_group(
+        best, bones, conf, rec, sec = search_group(
             registrar, images, part, options,
             None if prior is None or len(parts) > 1 else prior, frame=frame)
         starts.update(zip(part.names, bones, strict=True))
+        placed.update(zip(part.names, part.poses(best.tf_world_group), strict=True))
         confidence.update(conf)
         record = rec if len(parts) == 1 else {**record, ",".join(part.names): rec}
         for key, value in sec.items():
             seconds[key] = seconds.get(key, 0.0) + value
-    return starts, confidence, record, seconds
+    return starts, placed, confidence, record, seconds
+
+
+def register_found(registrar: Any, prepared: Any, starts: Mapping[str, np.ndarray],
+                   placed: Mapping[str, np.ndarray], own: Mapping[str, np.ndarray] | None,
+                   *, frame: int) -> tuple[Any, dict[str, Any]]:
+    """Register a search's result from each distinct start; keep the highest objective.
+
+    The starts are the bones after their own refinement (``bones``), the bones at their
+    places in the group pose (``group``) and the caller's own start (``start``, where
+    given): step 4 can move a bone off a right group pose, the caller's start can be right
+    where the search is not (:mod:`~.final_choice`). Returns the registration kept and
+    the record ``{"starts": {name: objective}, "chosen": name}``.
+    """
+    return register_best(registrar, prepared,
+                         distinct_starts([("bones", starts), ("group", placed), ("start", own)]),
+                         frame=frame)
 
 
 def search_parts_of(group: BoneGroup, options: InitOptions) -> list[BoneGroup]:
@@ -348,7 +372,8 @@ def _part_score(result: Any, names: Sequence[str]) -> float:
 
 
 def search_tries(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGroup,
-                 options: InitOptions, *, prior: np.ndarray | None = None, frame: int = 0
+                 options: InitOptions, *, prior: np.ndarray | None = None, frame: int = 0,
+                 own: Mapping[str, np.ndarray] | None = None
                  ) -> tuple[Any, dict[str, float], dict[str, Any], dict[str, float]]:
     """Search once per setting of ``options.settings_tried()``; keep the best by registration.
 
@@ -375,10 +400,11 @@ def search_tries(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     runs = []
     seconds: dict[str, float] = {}
     for overrides, opts in options.settings_tried():
-        starts, conf, rec, sec = search_parts(registrar, images, group, opts, prior=prior,
-                                              frame=frame)
+        starts, placed, conf, rec, sec = search_parts(registrar, images, group, opts,
+                                                      prior=prior, frame=frame)
         t = time.perf_counter()
-        result = registrar.register(prepared, starts, frame=frame)
+        result, final = register_found(registrar, prepared, starts, placed, own, frame=frame)
+        rec = {**rec, "final": final}
         sec["refine"] = time.perf_counter() - t
         runs.append((overrides, conf, rec, sec, result))
         for key, value in sec.items():
@@ -417,6 +443,7 @@ def find_poses(
     given: Mapping[str, np.ndarray] | None = None,
     picked: Mapping[str, np.ndarray] | None = None,
     prior: np.ndarray | None = None,
+    start: Mapping[str, np.ndarray] | None = None,
 ) -> InitResult:
     """Find and refine every bone's pose in one frame.
 
@@ -438,13 +465,27 @@ def find_poses(
     prior : (4, 4) array, optional
         ``tf_world_group`` whose orientation is the search's reference (the cone's axis)
         and whose position is where the shift search starts.
+    start : mapping of str to (4, 4) array, optional
+        A start of the caller's own (``tf_world_bone``; bones it lacks follow the
+        arrangement from the others): the search runs about it (its group pose is the
+        ``prior`` unless one is given), and the registration from it competes with the
+        search's (:func:`register_found`). Not with ``given`` or ``picked``.
 
     Returns
     -------
     InitResult
     """
-    start = time.perf_counter()
+    t_start = time.perf_counter()
     known = {**(given or {}), **(picked or {})}
+    if start is not None and known:
+        raise ValueError("find_poses: a start to search about and given or picked poses "
+                         "exclude each other")
+    own = None
+    if start is not None:
+        tf_start = group_pose_from(start, group)
+        own = {n: np.asarray(start.get(n, p), dtype=np.float64)
+               for n, p in zip(group.names, group.poses(tf_start), strict=True)}
+        prior = tf_start if prior is None else prior
     seconds: dict[str, float] = {}
     record: dict[str, Any] = {}
     if known:
@@ -457,18 +498,22 @@ def find_poses(
         method = "search"
         if options.tries:
             result, confidence, record, seconds = search_tries(
-                registrar, images, group, options, prior=prior, frame=frame)
-            seconds["total"] = time.perf_counter() - start
+                registrar, images, group, options, prior=prior, frame=frame, own=own)
+            seconds["total"] = time.perf_counter() - t_start
             return InitResult(frame=int(frame), poses=result.poses, scores=result.scores,
                               confidence=confidence, method=method, seconds=seconds,
                               registration=result, search=record)
-        starts, confidence, record, seconds = search_parts(
+        starts, placed, confidence, record, seconds = search_parts(
             registrar, images, group, options, prior=prior, frame=frame)
     t = time.perf_counter()
     prepared = registrar.prepare(images, frame=frame)
-    result = registrar.register(prepared, starts, frame=frame)
+    if method == "search":
+        result, final = register_found(registrar, prepared, starts, placed, own, frame=frame)
+        record = {**record, "final": final}
+    else:
+        result = registrar.register(prepared, starts, frame=frame)
     seconds["refine"] = time.perf_counter() - t
-    seconds["total"] = time.perf_counter() - start
+    seconds["total"] = time.perf_counter() - t_start
     return InitResult(frame=int(frame), poses=result.poses, scores=result.scores,
                       confidence=confidence, method=method, seconds=seconds,
                       registration=result, search=record)
