@@ -27,7 +27,11 @@ Figures (issue 14):
 Trials: ``--trial PATH`` (repeat), default the simulated ``spine4-static-real`` and ``single-L1``
 at ``--binning`` (cached under ``cache_dir()/bench-capture``). Seconds are wall time on the
 machine of the run, next to the local solver's in the same run. ``--smoke``: single-L1 at
-binning 8, one frame, level 20, a small search (figures mean nothing).
+binning 8, one frame, level 20, a small search (figures mean nothing). ``--only levels``
+runs the seeded starts alone, ``--only no-initial`` the search without a start alone (on a
+crowded machine, to split a run over processes: frames given with ``--frame`` draw the same
+starts as in a run of all frames only when they come first). Measured figures:
+docs/initialization.md ("Capture range ...").
 
 Run: ``python benchmarks/bench_capture.py [--smoke]`` (table on stderr, JSON on stdout) or
 ``python -m benchmarks capture``.
