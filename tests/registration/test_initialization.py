@@ -270,3 +270,25 @@ def test_the_callers_start_competes_with_a_wrong_search(twin_scene, cameras, pha
         assert t < 0.3 and r < 0.5, (name, t, r)
     with pytest.raises(ValueError, match="exclude each other"):
         find_poses(registrar, images, group, InitOptions(), start=start, given=start)
+
+
+def test_search_near_follows_a_large_step_and_not_to_the_look_alike(twin_scene, cameras):
+    """Tracking's large-motion search: from poses one big step (8 mm, 8 deg) before the
+    frame, within the range around them (measured: 0.01 mm / 0.05-0.12 deg); the look-alike
+    neighbour 60 mm away is not taken."""
+    from fluorotrack.initialization.near import search_near
+
+    bones, truth, images = twin_scene
+    registrar = FrameRegistrar(cameras, bones,
+                               options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
+    centre = 0.5 * (bones["upper"].centroid + bones["lower"].centroid)
+    back = params_to_transform(np.array([-5.0, 4.0, -4.5, 0.08, -0.06, 0.09]), centre)
+    before = {n: compose(back, truth[n]) for n in bones}
+    for name, bone in bones.items():  # the step is beyond a registration's capture range
+        assert _errors(before[name], truth[name], bone.centroid)[0] > 7.0
+    res = search_near(registrar, images, before, radius_mm=15.0, cone_deg=15.0)
+    for name, bone in bones.items():
+        t, r = _errors(res.poses[name], truth[name], bone.centroid)
+        assert t < 0.3 and r < 0.5, (name, t, r)
+    assert 7.0 < res.record["moved_mm"] < 9.0
+    assert res.record["orientations_scanned"] > 1 and np.isfinite(res.score)

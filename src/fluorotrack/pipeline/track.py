@@ -182,8 +182,11 @@ def track_frames(
     refine = tracking.refine if options.refine is None else replace(
         tracking.refine, refine=options.refine)
     # the tracked run's settings leave the pass out: its options are refine.json's
+    from fluorotrack.initialization.near import search_near
+
     tracker = Tracker(trial, options=replace(tracking, refine=RefineOptions()),
-                      registration=_registration(trial, options))
+                      registration=_registration(trial, options),
+                      group_search=search_near if tracking.group.group else None)
     run_dir = out / TRACKED_NAME if refine.refine else out
     refined = _refined_run(out)
     if refined is not None and refined != refine.refine and not options.overwrite:

@@ -58,6 +58,7 @@ from fluorotrack.registration.solve import (
     registrar_from_trial,
 )
 from fluorotrack.tracking.arrangement import centroids_of, check_arrangement, update_pairs
+from fluorotrack.tracking.group_motion import GroupSearch, group_frame
 from fluorotrack.tracking.hold import hold_collapsed, image_correlation, mark_held
 from fluorotrack.tracking.landmarks import select_landmarks_for_bones
 from fluorotrack.tracking.motion_search import shifted_guess
@@ -149,6 +150,8 @@ class Tracker:
         term has not been measured in tracking).
     registrar : FrameRegistrar, optional
         Use this registrar (its cameras and bones) instead of building one from the trial.
+    group_search : GroupSearch, optional
+        The large-motion group search (:mod:`.group_motion`; used with ``[tracking] group``).
     """
 
     def __init__(
@@ -158,12 +161,16 @@ class Tracker:
         options: TrackingOptions | None = None,
         registration: RegistrationOptions | None = None,
         registrar: FrameRegistrar | None = None,
+        group_search: GroupSearch | None = None,
     ) -> None:
-        self.trial = trial
+        self.trial, self.group_search = trial, group_search
         if options is None:
             table = (trial.options or {}).get("tracking", {})
             options = TrackingOptions.from_mapping(table, source=f"{trial.path}: [tracking]")
         self.options = options
+        if options.group.group and group_search is None:
+            raise InputError(f"{trial.path}: [tracking] group = true needs the group search "
+                             "(fluorotrack.pipeline.track.track_frames gives it)")
         if registrar is None and registration is None:
             registration = RegistrationOptions.from_mapping(
                 registration_table(trial), source=f"{trial.path}: [registration]"
@@ -402,17 +409,20 @@ class Tracker:
         images_k = self.corrected(k, raw)
         prepared = self.registrar.prepare(raw, frame=k)
         edge_pixels = {c: int(np.count_nonzero(e)) for c, e in prepared.edges.items()}
-        predicted, predictor, pred_info, alternative = {}, {}, {}, {}
-        for name, st in state.items():
-            predicted[name], predictor[name], pred_info[name], alt = self._predict(
-                k, name, st, start[name], images_k
-            )
-            if alt is not None:
-                alternative[name] = alt
-        result: FrameResult = (
-            self._register_best(prepared, k, predicted, predictor, pred_info, alternative)
-            if alternative else self.registrar.register(prepared, predicted, frame=k)
-        )
+        grouped = group_frame(self.registrar, self.group_search, self.options.group, k,
+                              {n: st.good for n, st in state.items()}, start, raw, prepared)
+        if grouped is not None:  # large motion: the bones searched together
+            predicted, predictor, pred_info, result = grouped
+        else:
+            predicted, predictor, pred_info, alternative = {}, {}, {}, {}
+            for name, st in state.items():
+                predicted[name], predictor[name], pred_info[name], alt = self._predict(
+                    k, name, st, start[name], images_k)
+                if alt is not None:
+                    alternative[name] = alt
+            result = (self._register_best(prepared, k, predicted, predictor, pred_info,
+                                          alternative)
+                      if alternative else self.registrar.register(prepared, predicted, frame=k))
         frame = TrackedFrame(k, prepared, edge_pixels, predicted, predictor, result)
         verdicts = self.classify_frame(frame, state)
         recovery: dict[str, dict[str, Any]] = {}

@@ -13,6 +13,7 @@ from typing import Any
 
 from fluorotrack.errors import InputError
 from fluorotrack.registration.solve import RECOMMENDED_SETTINGS
+from fluorotrack.tracking.group_motion import GroupOptions
 from fluorotrack.tracking.motion_search import ShiftOptions
 from fluorotrack.tracking.predict import TemplateOptions
 from fluorotrack.tracking.refine import RefineOptions
@@ -55,6 +56,10 @@ class TrackingOptions:
         The whole-bone search for large motion (keys ``shift``, ``shift_min_mm``,
         ``shift_first_mm``, ``shift_min_correlation``, ``shift_apply_mm``:
         :mod:`fluorotrack.tracking.motion_search`).
+    group : GroupOptions
+        The group search for large motion (keys ``group``, ``group_min_mm``,
+        ``group_first_mm``, ``group_factor``, ``group_min_deg``:
+        :mod:`fluorotrack.tracking.group_motion`).
     hold : bool
         Hold a bone whose score collapsed at its prediction, where the images around it
         changed, at its prediction and register the others again with it fixed
@@ -75,6 +80,7 @@ class TrackingOptions:
     status: StatusRules = field(default_factory=StatusRules)
     recovery: str = "failed"
     shift: ShiftOptions = field(default_factory=ShiftOptions)
+    group: GroupOptions = field(default_factory=GroupOptions)
     hold: bool = True
     hold_max_correlation: float = 0.5
     refine: RefineOptions = field(default_factory=RefineOptions)
@@ -118,7 +124,9 @@ class TrackingOptions:
         status_keys = {f.name for f in fields(StatusRules)}
         shift_keys = {f.name for f in fields(ShiftOptions)}
         refine_keys = {f.name for f in fields(RefineOptions)}
-        unknown = sorted(set(table) - own - tpl_keys - status_keys - shift_keys - refine_keys)
+        group_keys = {f.name for f in fields(GroupOptions)}
+        unknown = sorted(set(table) - own - tpl_keys - status_keys - shift_keys - refine_keys
+                         - group_keys)
         if unknown:
             raise InputError(f"{source}: unknown key(s) {', '.join(unknown)}")
         try:
@@ -126,7 +134,8 @@ class TrackingOptions:
             status = StatusRules(**{k: v for k, v in table.items() if k in status_keys})
             shift = ShiftOptions(**{k: v for k, v in table.items() if k in shift_keys})
             refine = RefineOptions(**{k: v for k, v in table.items() if k in refine_keys})
-            return cls(template=template, status=status, shift=shift, refine=refine,
+            group = GroupOptions(**{k: v for k, v in table.items() if k in group_keys})
+            return cls(template=template, status=status, shift=shift, refine=refine, group=group,
                        **{k: v for k, v in table.items() if k in own})
         except (TypeError, ValueError) as exc:
             raise InputError(f"{source}: {exc}") from None
@@ -136,7 +145,7 @@ class TrackingOptions:
         return {"predictor": self.predictor, "n_landmarks": self.n_landmarks,
                 "recovery": self.recovery, "hold": self.hold,
                 "hold_max_correlation": self.hold_max_correlation, **asdict(self.template),
-                **asdict(self.status), **asdict(self.shift),
+                **asdict(self.status), **asdict(self.shift), **asdict(self.group),
                 **asdict(self.refine)}
 
 

@@ -18,7 +18,8 @@ from fluorotrack.tracking.status import FAILED, OK, STATUSES
 #: Predictor names that appear per frame and bone in the output (``recovered``: the pose
 #: came from a recovery hypothesis, named in the frame's ``recovery`` record; ``shift``: the
 #: guess moved by the whole-bone search, :mod:`.motion_search`).
-PREDICTOR_LABELS = ("initial", "template", "velocity", "previous", "shift", "recovered")
+PREDICTOR_LABELS = ("initial", "template", "velocity", "previous", "shift", "group",
+                    "recovered")
 
 
 @dataclass
