@@ -10,6 +10,7 @@ from fluorotrack.geometry.transforms import params_to_transform
 from fluorotrack.io.trial import load_trial
 from fluorotrack.tracking.group_motion import (
     GroupOptions,
+    arranged_poses,
     group_frame,
     measured_motion,
     search_range,
@@ -137,3 +138,22 @@ def test_group_run_tracks_and_resumes_bit_identical(trial_factory, tmp_path):
     Tracker(load_trial(folder), options=opts, group_search=search_near).run(
         part, frame_order(0, 4), resume=True)
     assert (part / "poses.csv").read_bytes() == (full / "poses.csv").read_bytes()
+
+
+def test_a_suspect_bone_enters_the_group_where_its_ok_neighbour_puts_it():
+    # A and B ok together in frame 0 (B 30 mm above A); in frame 1 A is ok, B only
+    # low-score and 12 mm off: B enters the group at A's frame-1 pose times their frame-0
+    # relation
+    a0, b0 = _pose(0.0), _pose(0.0, tz=30.0)
+    a1, b1_wrong = _pose(5.0, rz=np.radians(4.0)), _pose(17.0, tz=30.0)
+    goods = {"A": [(0, a0), (1, a1)], "B": [(0, b0), (1, b1_wrong)]}
+    pairs = {"A": {"B": (0, 30.0)}, "B": {"A": (0, 30.0)}}
+    poses, placed = arranged_poses(goods, pairs)
+    assert placed == {}  # neither was ok with the other in frame 1: no ok neighbour
+    pairs_1 = {"A": {"B": (0, 30.0), "C": (1, 20.0)}, "B": {"A": (0, 30.0)},
+               "C": {"A": (1, 20.0)}}
+    goods_1 = {**goods, "C": [(1, _pose(5.0, tz=-20.0))]}
+    poses, placed = arranged_poses(goods_1, pairs_1)
+    assert placed == {"B": "A"}
+    np.testing.assert_allclose(poses["B"], a1 @ np.linalg.inv(a0) @ b0, atol=1e-12)
+    np.testing.assert_array_equal(poses["A"], a1)  # ok bones keep their last pose

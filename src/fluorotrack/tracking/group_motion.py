@@ -18,6 +18,9 @@ triangulated, the group centre kept within the range of the last one, Nelder-Mea
 group at the coarse and the fine scale, then of each bone. The range is ``group_factor``
 x the largest measured step per frame x the frame gap, at least ``group_first_mm``; the
 cone ``group_factor`` x the largest measured turn x the gap, at least ``group_min_deg``.
+A bone whose last good frame was only ``low-score`` enters the group where its nearest
+``ok`` neighbour puts it (:func:`arranged_poses`): its own suspect pose would carry the
+group's arrangement, and so itself, off.
 
 The frame is then registered from the found poses (predictor ``group``); only where the
 search found nothing within the range does it start from the plain guesses (constant
@@ -38,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from fluorotrack.geometry.transforms import apply_transform, rotation_angle_deg
+from fluorotrack.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg
 from fluorotrack.tracking.predict import constant_velocity
 
 #: ``search(registrar, raw_images, poses, radius_mm=, cone_deg=)`` returns an object with
@@ -123,9 +126,47 @@ def plain_guess(good: Sequence[tuple[int, np.ndarray]], frame: int, centre: np.n
     return np.asarray(good[-1][1], dtype=np.float64), "previous"
 
 
+def arranged_poses(goods: Mapping[str, Sequence[tuple[int, np.ndarray]]],
+                   pairs: Mapping[str, Mapping[str, tuple[int, float]]]
+                   ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Return each seen bone's last good pose, a bone not ``ok`` there placed by a neighbour.
+
+    A bone whose last good frame was not ``ok`` (``low-score``: no arrangement reference of
+    that frame in ``pairs``) takes the pose it had relative to its nearest neighbour that
+    was ``ok`` in its own last good frame, in the last frame where both were ``ok``
+    (``pairs``, :mod:`.arrangement`), applied to that neighbour's last pose: a suspect pose
+    would carry the group's arrangement off. Returns the poses and ``{bone: neighbour}`` of
+    the bones so placed.
+    """
+    last = {n: g[-1] for n, g in goods.items() if g}
+
+    def was_ok(name: str) -> bool:
+        return any(f == last[name][0] for f, _ in pairs.get(name, {}).values())
+
+    out = {n: np.asarray(tf, dtype=np.float64) for n, (_, tf) in last.items()}
+    placed: dict[str, str] = {}
+    for name in last:
+        if was_ok(name):
+            continue
+        best = None
+        for other, (ref, dist) in pairs.get(name, {}).items():
+            if other not in last or not was_ok(other):
+                continue
+            mine, theirs = dict(goods[name]).get(ref), dict(goods[other]).get(ref)
+            if mine is not None and theirs is not None and (best is None or dist < best[0]):
+                best = (dist, other, np.asarray(theirs), np.asarray(mine))
+        if best is not None:
+            _, other, theirs, mine = best
+            out[name] = out[other] @ invert_transform(theirs) @ mine
+            out[name][3] = [0.0, 0.0, 0.0, 1.0]
+            placed[name] = other
+    return out, placed
+
+
 def group_frame(registrar: Any, search: GroupSearch | None, options: GroupOptions,
                 k: int, goods: Mapping[str, Sequence[tuple[int, np.ndarray]]],
                 start: Mapping[str, np.ndarray], raw: Mapping[str, np.ndarray], prepared: Any,
+                pairs: Mapping[str, Mapping[str, tuple[int, float]]] | None = None,
                 ) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, dict[str, Any]],
                            Any] | None:
     """Predict and register frame ``k`` by the group search; None where it does not run.
@@ -147,6 +188,9 @@ def group_frame(registrar: Any, search: GroupSearch | None, options: GroupOption
         The frame's raw images.
     prepared : PreparedFrame
         ``registrar.prepare(raw)``.
+    pairs : mapping, optional
+        Each bone's arrangement references (:mod:`.arrangement`): a bone whose last good
+        frame was not ``ok`` enters the group placed by a neighbour (:func:`arranged_poses`).
 
     Returns
     -------
@@ -164,10 +208,11 @@ def group_frame(registrar: Any, search: GroupSearch | None, options: GroupOption
     if ranged is None:
         return None
     radius, cone = ranged
-    last = {n: (np.asarray(goods[n][-1][1], np.float64) if goods[n] else
-                np.asarray(start[n], np.float64)) for n in names}
+    arranged, placed = arranged_poses(goods, pairs or {})
+    last = {n: arranged.get(n, np.asarray(start[n], np.float64)) for n in names}
     found = search(registrar, raw, last, radius_mm=radius, cone_deg=cone)
-    record = {**found.record, "radius_mm": radius, "cone_deg": cone}
+    record = {**found.record, "radius_mm": radius, "cone_deg": cone,
+              **({"placed_by": placed} if placed else {})}
     if not np.isfinite(found.score):  # nothing within the range: the plain guesses
         plain, labels = {}, {}
         for n in names:

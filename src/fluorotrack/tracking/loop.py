@@ -410,7 +410,8 @@ class Tracker:
         prepared = self.registrar.prepare(raw, frame=k)
         edge_pixels = {c: int(np.count_nonzero(e)) for c, e in prepared.edges.items()}
         grouped = group_frame(self.registrar, self.group_search, self.options.group, k,
-                              {n: st.good for n, st in state.items()}, start, raw, prepared)
+                              {n: st.good for n, st in state.items()}, start, raw, prepared,
+                              {n: st.pairs for n, st in state.items()})
         if grouped is not None:  # large motion: the bones searched together
             predicted, predictor, pred_info, result = grouped
         else:
