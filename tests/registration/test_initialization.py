@@ -292,3 +292,31 @@ def test_search_near_follows_a_large_step_and_not_to_the_look_alike(twin_scene, 
         assert t < 0.3 and r < 0.5, (name, t, r)
     assert 7.0 < res.record["moved_mm"] < 9.0
     assert res.record["orientations_scanned"] > 1 and np.isfinite(res.score)
+
+
+def test_the_callers_group_pose_is_always_a_finalist(twin_scene, cameras, monkeypatch):
+    # spine4-static-real b2 frame 3 from 20 mm / 20 deg: every scan candidate lay 20-110 mm
+    # off, the start's group pose (11 mm off) was never refined; here the scan is made to
+    # keep one place only, the group moved 60 mm along (the upper bone on the lower's place)
+    bones, truth, images = twin_scene
+    registrar = FrameRegistrar(cameras, bones,
+                               options=RegistrationOptions.from_mapping(RECOMMENDED_SETTINGS))
+    group = group_from_bones(bones, [np.eye(4), np.eye(4)])
+    tf_true = group_pose_from(truth, group)
+    real = find_module.scan_orientations
+
+    def far_scan(*args, **kwargs):
+        scan = real(*args, **kwargs)
+        shift = np.eye(4)
+        shift[2, 3] = -60.0
+        scan.candidates = [Candidate(shift @ tf_true, 0.5, 1.0)]
+        return scan
+
+    monkeypatch.setattr(find_module, "scan_orientations", far_scan)
+    options = InitOptions(orientation_deg=5.0, rotation_samples=200, candidates=2,
+                          local_seeds=0)
+    prior = compose(params_to_transform(np.array([2.0, -1.0, 1.5, 0.02, -0.02, 0.01]),
+                                        group.centre_world(tf_true)), tf_true)
+    best, *_ = find_module.search_group(registrar, images, group, options, prior)
+    t, r = _errors(best.tf_world_group, tf_true, group.centre)
+    assert t < 1.0 and r < 1.0, (t, r)

@@ -110,8 +110,8 @@ def finalists(ranked: Sequence[Candidate], group: BoneGroup, count: int) -> list
 
 def choose_with_drr(registrar: Any, images: Any, group: BoneGroup,
                     ranked: Sequence[Candidate], *, count: int, step_mm: float,
-                    max_evaluations: int, frame: int | None = None, screen: int = 0
-                    ) -> tuple[Candidate, list[Candidate]]:
+                    max_evaluations: int, frame: int | None = None, screen: int = 0,
+                    always: Sequence[Candidate] = ()) -> tuple[Candidate, list[Candidate]]:
     """Refine the ``count`` best distinct candidates with ``drr``; return the best and all.
 
     With ``screen`` > ``count``, the ``screen`` best distinct candidates of ``ranked`` are
@@ -136,6 +136,12 @@ def choose_with_drr(registrar: Any, images: Any, group: BoneGroup,
         Frame index (the registrar caches the prepared frame under it).
     screen : int, optional
         Distinct candidates scored once by ``drr`` before the choice of the ``count``.
+    always : sequence of Candidate, optional
+        Refined and compared beside the ``count`` whatever their scores (the search's
+        reference where the caller gave one: on spine4-static-real b2 frame 3 from a start
+        20 mm / 20 deg off its group pose, 11.2 mm / 13.1 deg from the truth and scored
+        1.16 once by ``drr``, below every screened candidate, was refined to 2.8 mm /
+        3.6 deg and 2.95, where the best of the others reached 2.01, 40 mm off).
 
     Returns
     -------
@@ -147,6 +153,7 @@ def choose_with_drr(registrar: Any, images: Any, group: BoneGroup,
     chosen = finalists(ranked, group, max(count, screen))
     if len(chosen) > count:
         chosen = _best_by_one_drr_score(registrar, prepared, group, chosen, count)
+    chosen = list(chosen) + list(always)
     refined = sorted((refine_with_drr(registrar, prepared, group, c, step_mm=step_mm,
                                       max_evaluations=max_evaluations)
                       for c in chosen), key=lambda c: -c.score)

@@ -239,6 +239,9 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
     """
     t0 = time.perf_counter()
     cameras = registrar.cameras
+    # the caller's own group pose is always a finalist (refined at fine_mm, and by drr)
+    own = [] if reference is None else [Candidate(np.asarray(reference, dtype=np.float64),
+                                                  0.0, options.coarse_mm)]
     reference, rotations, limb, limb_record = _search_start(registrar, images, group, options,
                                                             reference)
     centre = group.centre_world(reference)
@@ -265,7 +268,7 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
                         options.fine_mm, mask_mm=options.mask_mm,
                         group_radius_mm=group.radius)
     finals = sorted((refine_candidate(fine, group, c, 2.0 * options.fine_mm, options)
-                     for c in refined[: options.fine_candidates]), key=lambda c: -c.score)
+                     for c in refined[: options.fine_candidates] + own), key=lambda c: -c.score)
     best = finals[0]
     # the drr-screened scan poses go to the drr choice as they are: a path-length
     # refinement would pull them back to the places the path-length score prefers
@@ -277,7 +280,7 @@ def search_group(registrar: Any, images: Mapping[str, np.ndarray], group: BoneGr
             sub_registrar(registrar, group.names), images, group, ranked,
             count=options.drr_candidates, step_mm=2.0 * options.fine_mm,
             max_evaluations=options.drr_evaluations, frame=frame,
-            screen=options.drr_screen + len(by_scan_drr))
+            screen=options.drr_screen + len(by_scan_drr), always=own)
     t_drr = time.perf_counter() - t_drr
     alternatives = distinct_alternatives(best, ranked, group)
     confidence = _bone_margins(fine, group, best, alternatives)
