@@ -77,15 +77,29 @@ def _unit(rng: np.random.Generator) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _occlude(raw: dict, tracker, name: str, tf: np.ndarray, cams: list[str], pad: int) -> dict:
+#: Shapes of the planted occluder (``--occluder-shape``): the bone's dilated silhouette's
+#: bounding box (it also hides parts of the neighbours), or the dilated silhouette itself
+#: (one bone hidden, the neighbours' outlines beside it left as they are).
+OCCLUDER_SHAPES = ("box", "silhouette")
+
+
+def _occlude(raw: dict, tracker, name: str, tf: np.ndarray, cams: list[str], pad: int,
+             shape: str = "box") -> dict:
+    import cv2
+
     from fluorotrack.tracking.landmarks import silhouette_mask
 
+    if shape not in OCCLUDER_SHAPES:
+        raise ValueError(f"occluder shape {shape!r}: expected one of {OCCLUDER_SHAPES}")
     out = dict(raw)
     for c in cams:
         mask = silhouette_mask(tracker.bones[name], tf, tracker.cameras[c])
         vv, uu = np.nonzero(mask)
         img = np.array(raw[c], copy=True)
-        if vv.size:
+        if vv.size and shape == "silhouette":
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pad + 1, 2 * pad + 1))
+            img[cv2.dilate(mask.astype(np.uint8), disc) > 0] = img.min()
+        elif vv.size:
             v0, v1 = max(0, vv.min() - pad), min(img.shape[0], vv.max() + pad + 1)
             u0, u1 = max(0, uu.min() - pad), min(img.shape[1], uu.max() + pad + 1)
             img[v0:v1, u0:u1] = img.min()
@@ -225,11 +239,12 @@ def _count_rules(counts: dict, reason: str, alone: dict | None = None) -> None:
 
 
 def plant_trial(src: Path, dst: Path, *, blank: tuple[int, ...], occluded: str,
-                occluded_frames: tuple[int, ...], pad: int) -> Path:
+                occluded_frames: tuple[int, ...], pad: int, shape: str = "box") -> Path:
     """Copy a trial (links to its files) with blank frames and one bone occluded in both views.
 
     Blank frames: every view a uniform image (its median grey). Occluded: the bone's true
-    silhouette box (dilated by ``pad``) filled with the view's darkest grey.
+    silhouette (dilated by ``pad``) or its box (``shape``, :data:`OCCLUDER_SHAPES`) filled
+    with the view's darkest grey.
     """
     import shutil
 
@@ -252,7 +267,7 @@ def plant_trial(src: Path, dst: Path, *, blank: tuple[int, ...], occluded: str,
             if k in blank:
                 raw = {cam: np.full_like(raw[cam], np.median(raw[cam]))}
             elif k in occluded_frames:
-                raw = _occlude(raw, tracker, occluded, truth[occluded][k], [cam], pad)
+                raw = _occlude(raw, tracker, occluded, truth[occluded][k], [cam], pad, shape)
             write_tiff16(out / f"{k:04d}.tif", raw[cam].astype(np.uint16))
     return dst
 
@@ -260,7 +275,8 @@ def plant_trial(src: Path, dst: Path, *, blank: tuple[int, ...], occluded: str,
 def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded: str,
                   occluded_frames: tuple[int, ...], pad: int, predictor: str | None = None,
                   recovery: str | None = None, shift: bool | None = None,
-                  hold: bool | None = None, work: Path | None = None) -> dict:
+                  hold: bool | None = None, work: Path | None = None,
+                  shape: str = "box") -> dict:
     """Track a planted copy of a trial; report what was flagged, recovered and lost.
 
     The copy is written beside the trial, or into ``work`` (a read-only trial).
@@ -271,7 +287,8 @@ def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded
     from fluorotrack.tracking.loop import Tracker, TrackingOptions, frame_order
 
     planted = plant_trial(folder, (work or folder.parent) / f"{folder.name}-planted", blank=blank,
-                          occluded=occluded, occluded_frames=occluded_frames, pad=pad)
+                          occluded=occluded, occluded_frames=occluded_frames, pad=pad,
+                          shape=shape)
     trial = load_trial(planted)
     options = TrackingOptions.from_mapping({
         **(trial.options or {}).get("tracking", {}),
@@ -293,7 +310,8 @@ def track_planted(folder: Path, *, frames: int, blank: tuple[int, ...], occluded
     missed = {b: sorted(planted_at[b] - set(summary.flagged_frames[b])) for b in planted_at}
     return {"frames": summary.frames, "predictor": options.predictor,
             "recovery": options.recovery, "blank": list(blank), "occluded": occluded,
-            "occluded_frames": list(occluded_frames), "outcome": summary.outcome(),
+            "occluded_frames": list(occluded_frames), "occluder_shape": shape,
+            "outcome": summary.outcome(),
             "planted_not_flagged": missed, "failed_beyond_planted": lost,
             "back_after": back_after(out, blank, occluded, occluded_frames),
             "errors": _errors_per_frame(table), "seconds_per_frame":
@@ -351,6 +369,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--noise", type=float, default=0.15,
                         help="error of the clean poses, mm and deg per axis")
     parser.add_argument("--occluder-px", type=int, default=5)
+    parser.add_argument("--occluder-shape", choices=OCCLUDER_SHAPES, default="box",
+                        help="the planted run's occluder: the bone's silhouette box (it hides "
+                        "parts of the neighbours too) or its silhouette (default box)")
     parser.add_argument("--track-planted", type=int, default=0, metavar="N",
                         help="also track the first N frames of a copy with blank frames "
                         "--blank and bone --occluded hidden in --occluded-frames")
@@ -388,7 +409,7 @@ def main(argv: list[str] | None = None) -> dict:
             predictor=args.predictor, recovery=args.recovery,
             shift=None if args.shift is None else args.shift == "on",
             hold=None if args.hold is None else args.hold == "on",
-            work=Path(args.work) if args.work else None)
+            work=Path(args.work) if args.work else None, shape=args.occluder_shape)
         print(json.dumps({k: v for k, v in result["planted_run"].items() if k != "errors"}),
               file=sys.stderr)
     print(f"\n{args.preset} (binning {args.binning}), {result['frames_judged']} frames judged",
