@@ -41,8 +41,9 @@ from typing import Any
 
 import numpy as np
 
-from fluorotrack.geometry.transforms import apply_transform, invert_transform, rotation_angle_deg
+from fluorotrack.geometry.transforms import invert_transform
 from fluorotrack.tracking.predict import constant_velocity
+from fluorotrack.tracking.status import pose_jump
 
 #: ``search(registrar, raw_images, poses, radius_mm=, cone_deg=)`` returns an object with
 #: ``poses`` (bone to (4, 4) array), ``score`` and ``record`` (a plain dict).
@@ -97,9 +98,7 @@ def measured_motion(goods: Mapping[str, Sequence[tuple[int, np.ndarray]]],
             continue
         (f0, tf0), (f1, tf1) = good[-2], good[-1]
         gap = max(abs(f1 - f0), 1)
-        d = float(np.linalg.norm(apply_transform(tf1, centres[name])
-                                 - apply_transform(tf0, centres[name])))
-        a = float(rotation_angle_deg(np.asarray(tf1)[:3, :3] @ np.asarray(tf0)[:3, :3].T))
+        d, a = pose_jump(tf0, tf1, centres[name])
         steps.append((d / gap, a / gap))
     if not steps:
         return None

@@ -58,7 +58,7 @@ from fluorotrack.registration.solve import (
     registrar_from_trial,
 )
 from fluorotrack.tracking.arrangement import centroids_of, check_arrangement, update_pairs
-from fluorotrack.tracking.group_motion import GroupSearch, group_frame
+from fluorotrack.tracking.group_motion import GroupSearch, group_frame, plain_guess
 from fluorotrack.tracking.hold import hold_collapsed, image_correlation, mark_held
 from fluorotrack.tracking.landmarks import select_landmarks_for_bones
 from fluorotrack.tracking.motion_search import shifted_guess
@@ -71,10 +71,7 @@ from fluorotrack.tracking.options import (
     registration_table,
 )
 from fluorotrack.tracking.output import TrackOutput
-from fluorotrack.tracking.predict import (
-    constant_velocity,
-    predict_by_templates,
-)
+from fluorotrack.tracking.predict import predict_by_templates
 from fluorotrack.tracking.recovery import TrackedFrame, frame_objective, recover_frame
 from fluorotrack.tracking.status import (
     FAILED,
@@ -334,12 +331,7 @@ class Tracker:
             return start, "initial", {}, None
         f_last, tf_last = st.good[-1]
         centre = self.bones[name].centroid
-        if len(st.good) >= 2:
-            f_before, tf_before = st.good[-2]
-            guess = constant_velocity(tf_before, f_before, tf_last, f_last, k, centre)
-            fallback = "velocity"
-        else:
-            guess, fallback = tf_last, "previous"
+        guess, fallback = plain_guess(st.good, k, centre)
         if self.options.predictor == "previous":
             return tf_last, "previous", {}, None
         info: dict[str, Any] = {}
