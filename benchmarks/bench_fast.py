@@ -18,8 +18,8 @@ Figures, all measured in the same run on the same frames:
   fresh process (its peak resident set, ``VmHWM``).
 
 ``--final-point-px X`` adds the setting ``drr-analytic-fpX``: ``drr-analytic`` with the final
-level's points ``X`` working pixels apart (``drr_final_point_px``; the default 0 keeps
-``drr_point_px``, 1).
+level's points ``X`` working pixels apart (``drr_final_point_px``; ``drr-analytic`` itself is
+register's default with volumes, 2 since f331cbc; 0 means ``drr_point_px``, 1.5 there).
 
 ``--smoke``: single-L1 at binning 8 (a plain preset: quick to simulate), one frame, no memory
 run (figures mean nothing). ``--threads`` sets numba's threads (default: numba's, i.e. the cores).
